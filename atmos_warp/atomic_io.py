@@ -1,0 +1,52 @@
+"""Atomic file output: write to a temporary name in the same folder, then rename.
+
+A reader (or a crash, or Ctrl-C) never sees a half-written file: either the old file or the
+complete new one is there. Every output of the project goes through `atomic_output`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import InputFileError
+
+
+def ensure_writable_folder(path: str | os.PathLike) -> Path:
+    """Create the folder of `path` if needed; raise a clear error if it cannot be written."""
+    folder = Path(path).expanduser().resolve().parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputFileError(f"output folder {folder} cannot be created: {error.strerror}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputFileError(f"output folder {folder} is not writable")
+    return folder
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike, suffix: str | None = None):
+    """Yield a temporary path next to `path`; on success rename it onto `path`.
+
+    On any exception (KeyboardInterrupt included) the temporary file is removed and `path`
+    is left untouched. `suffix` keeps the extension for writers that look at it.
+    """
+    target = Path(path).expanduser()
+    folder = ensure_writable_folder(target)
+    suffix = target.suffix if suffix is None else suffix
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".partial{suffix}", dir=folder)
+    os.close(descriptor)
+    try:
+        yield Path(temporary)
+        os.replace(temporary, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    with atomic_output(path) as temporary:
+        temporary.write_text(text)
