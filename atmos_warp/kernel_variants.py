@@ -1,0 +1,49 @@
+"""The kernels in float32 (fast path) or float64 (gradient checks): one source, two Warp modules.
+
+`atmos_warp.kernels` is imported a second time under the name `atmos_warp._kernels_f64`; its
+`precision` module sees that name and makes `real` float64. Warp compiles each copy separately
+and caches both.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import warp as wp
+
+from .errors import OptionError
+
+PRECISIONS = ("float32", "float64")
+_F64_NAME = "atmos_warp._kernels_f64"
+_initialized = False
+
+
+def initialize_warp() -> None:
+    """wp.init() once, quietly, on the CPU."""
+    global _initialized
+    if not _initialized:
+        wp.config.quiet = os.environ.get("ATMOS_WARP_VERBOSE_WARP", "") == ""
+        wp.init()
+        _initialized = True
+
+
+def load(precision: str = "float32") -> ModuleType:
+    initialize_warp()
+    if precision == "float32":
+        return importlib.import_module("atmos_warp.kernels")
+    if precision == "float64":
+        if _F64_NAME not in sys.modules:
+            folder = Path(__file__).parent / "kernels"
+            spec = importlib.util.spec_from_file_location(
+                _F64_NAME, folder / "__init__.py", submodule_search_locations=[str(folder)]
+            )
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[_F64_NAME] = module
+            spec.loader.exec_module(module)
+        return sys.modules[_F64_NAME]
+    raise OptionError(f"precision {precision!r} is unknown; valid values are {', '.join(PRECISIONS)}")

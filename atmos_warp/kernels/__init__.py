@@ -1,0 +1,7 @@
+"""Warp kernels and functions of the precomputation and the lookups (one module per stage).
+
+Import through `atmos_warp.kernel_variants.load(precision)`, which gives this package in float32
+or its float64 twin.
+"""
+
+from . import geometry, irradiance, multiple_scattering, phase, precision, profiles, scattering_lookup, single_scattering, sky, transmittance  # noqa: F401

@@ -1,0 +1,132 @@
+"""Single scattering: light of the sun scattered once towards the viewer.
+
+For a viewer at (r, mu) looking along a ray of length l (to the ground if `ground`, else to the
+top), with the sun at (mu_s, nu):
+
+  S_R = E_sun beta_R integral_0^l T(x, x_d) T_sun(x_d) rho_R(x_d) dd,
+  S_M = E_sun beta_M,sca integral_0^l T(x, x_d) T_sun(x_d) rho_M(x_d) dd,
+
+in W m^-2 nm^-1, *without* the phase functions (Mie's is applied at lookup time, where the
+angle is known exactly; the nu axis of the table is too coarse for its forward peak). The
+radiance is S_R P_R(nu) + S_M P_M(nu). At x_d = x + d omega: r_d = |x_d|, and the sun's cosine
+there is mu_s_d = (r mu_s + d nu) / r_d. Trapezoid rule with `intervals` intervals
+(Bruneton: 50); the transmittances come from the precomputed table, as in Bruneton.
+"""
+
+import warp as wp
+
+from .geometry import (
+    Atmosphere,
+    altitude_along_ray,
+    clamp_cosine,
+    distance_to_nearest_atmosphere_boundary,
+    radius_along_ray,
+    scattering_texel_is_ground_half,
+    scattering_texel_to_r_mu_mu_s_nu,
+)
+from .precision import MIE_SCATTERING, RAYLEIGH_SCATTERING, SOLAR_IRRADIANCE, real, vec3r
+from .profiles import mie_density, rayleigh_density
+from .transmittance import transmittance_along_ray, transmittance_to_sun
+
+
+# Row 0: Rayleigh, row 1: Mie (a matrix rather than a struct: Warp differentiates it plainly).
+RayleighAndMie = wp.types.matrix(shape=(2, 3), dtype=real)
+
+
+@wp.func
+def single_scattering_integrals(
+    atmosphere: Atmosphere,
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    r: real,
+    mu: real,
+    mu_s: real,
+    nu: real,
+    ground: bool,
+    intervals: int,
+) -> RayleighAndMie:
+    """The two ray integrals (in m) of T(x, x_d) T_sun(x_d) rho(x_d), before E_sun and beta."""
+    dx = distance_to_nearest_atmosphere_boundary(atmosphere, r, mu, ground) / real(intervals)
+    sum_rayleigh = vec3r(real(0.0), real(0.0), real(0.0))
+    sum_mie = vec3r(real(0.0), real(0.0), real(0.0))
+    for i in range(intervals + 1):
+        d_i = real(i) * dx
+        r_d = radius_along_ray(atmosphere, r, mu, d_i)
+        mu_s_d = clamp_cosine((r * mu_s + d_i * nu) / r_d)
+        altitude = altitude_along_ray(atmosphere, r, mu, d_i)
+        weight = real(1.0)
+        if i == 0 or i == intervals:
+            weight = real(0.5)
+        path = wp.cw_mul(
+            transmittance_along_ray(atmosphere, transmittance, r, mu, d_i, ground),
+            transmittance_to_sun(atmosphere, transmittance, r_d, mu_s_d),
+        ) * (weight * dx)
+        sum_rayleigh += path * rayleigh_density(scalars, altitude)
+        sum_mie += path * mie_density(scalars, altitude)
+    return RayleighAndMie(sum_rayleigh[0], sum_rayleigh[1], sum_rayleigh[2], sum_mie[0], sum_mie[1], sum_mie[2])
+
+
+@wp.func
+def compute_single_scattering(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    r: real,
+    mu: real,
+    mu_s: real,
+    nu: real,
+    ground: bool,
+    intervals: int,
+) -> RayleighAndMie:
+    # The loop lives in its own function: Warp's adjoint loses what a function computes after a
+    # dynamic loop from values other than the loop's own accumulators (measured: d/d beta = 0).
+    sums = single_scattering_integrals(atmosphere, scalars, transmittance, r, mu, mu_s, nu, ground, intervals)
+    rayleigh = wp.cw_mul(wp.cw_mul(sums[0], spectral[SOLAR_IRRADIANCE]), spectral[RAYLEIGH_SCATTERING])
+    mie = wp.cw_mul(wp.cw_mul(sums[1], spectral[SOLAR_IRRADIANCE]), spectral[MIE_SCATTERING])
+    return RayleighAndMie(rayleigh[0], rayleigh[1], rayleigh[2], mie[0], mie[1], mie[2])
+
+
+@wp.kernel
+def compute_single_scattering_table(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    intervals: int,
+    rayleigh: wp.array4d(dtype=vec3r),
+    mie: wp.array4d(dtype=vec3r),
+):
+    i_r, i_mu, i_nu, i_mu_s = wp.tid()
+    size_mu = rayleigh.shape[1]
+    x = scattering_texel_to_r_mu_mu_s_nu(
+        atmosphere, i_r, i_mu, i_nu, i_mu_s, rayleigh.shape[0], size_mu, rayleigh.shape[2], rayleigh.shape[3]
+    )
+    ground = scattering_texel_is_ground_half(i_mu, size_mu)
+    result = compute_single_scattering(atmosphere, spectral, scalars, transmittance, x[0], x[1], x[2], x[3], ground, intervals)
+    rayleigh[i_r, i_mu, i_nu, i_mu_s] = result[0]
+    mie[i_r, i_mu, i_nu, i_mu_s] = result[1]
+
+
+@wp.kernel
+def compute_single_scattering_at_points(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    intervals: int,
+    r: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    mu_s: wp.array(dtype=real),
+    nu: wp.array(dtype=real),
+    ground: wp.array(dtype=wp.int32),
+    rayleigh: wp.array(dtype=vec3r),
+    mie: wp.array(dtype=vec3r),
+):
+    """Direct single scattering at arbitrary points (no 4D table), for tests against references."""
+    i = wp.tid()
+    result = compute_single_scattering(
+        atmosphere, spectral, scalars, transmittance, r[i], mu[i], mu_s[i], nu[i], ground[i] != 0, intervals
+    )
+    rayleigh[i] = result[0]
+    mie[i] = result[1]

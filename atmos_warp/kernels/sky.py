@@ -1,0 +1,144 @@
+"""What a viewer sees, from the precomputed tables (Bruneton's GetSkyRadiance, GetSunAndSkyIrradiance).
+
+Sky radiance towards (r, mu) with the sun at (mu_s, nu):
+  L = S(r, mu, mu_s, nu) P_R(nu) + S_M(r, mu, mu_s, nu) P_M(g, nu),
+with S the combined table (single Rayleigh + multiple / P_R) and S_M the single Mie table.
+A viewer above the atmosphere is first moved along the ray to where it enters; a ray that misses
+the atmosphere sees nothing. The sun's disc itself is not included.
+
+Irradiance on a surface with normal n at a point p (|p| = r): sky = E_sky(r, mu_s) (1 + n . p / r) / 2
+(the table holds irradiance on a horizontal surface; the factor is the fraction of the sky the
+tilted surface sees), sun = E_sun T_sun(r, mu_s) max(n . s, 0).
+"""
+
+import warp as wp
+
+from .geometry import Atmosphere, ray_intersects_ground
+from .phase import mie_phase, rayleigh_phase
+from .precision import MIE_PHASE_G, SOLAR_IRRADIANCE, real, vec3r
+from .scattering_lookup import irradiance, scattering
+from .transmittance import (
+    compute_transmittance_to_top_atmosphere_boundary,
+    transmittance_to_sun,
+    transmittance_to_top_atmosphere_boundary,
+)
+
+
+@wp.func
+def sky_radiance(
+    atmosphere: Atmosphere,
+    scalars: wp.array(dtype=real),
+    scattering_table: wp.array4d(dtype=vec3r),
+    single_mie_table: wp.array4d(dtype=vec3r),
+    r: real,
+    mu: real,
+    mu_s: real,
+    nu: real,
+) -> vec3r:
+    rt = atmosphere.top_radius
+    if r > rt:
+        r_mu = r * mu
+        # Distance to the entry point: the nearer root of d^2 + 2 r mu d + r^2 = Rt^2.
+        discriminant = r_mu * r_mu - (r - rt) * (r + rt)
+        if discriminant < real(0.0) or r_mu > real(0.0):
+            return vec3r(real(0.0), real(0.0), real(0.0))
+        d = -r_mu - wp.sqrt(discriminant)
+        mu = wp.clamp((r_mu + d) / rt, real(-1.0), real(1.0))
+        mu_s = wp.clamp((r * mu_s + d * nu) / rt, real(-1.0), real(1.0))
+        r = rt
+    ground = ray_intersects_ground(atmosphere, r, mu)
+    s = scattering(atmosphere, scattering_table, r, mu, mu_s, nu, ground)
+    s_mie = scattering(atmosphere, single_mie_table, r, mu, mu_s, nu, ground)
+    return s * rayleigh_phase(nu) + s_mie * mie_phase(scalars[MIE_PHASE_G], nu)
+
+
+@wp.func
+def view_transmittance_to_top(
+    atmosphere: Atmosphere, transmittance: wp.array2d(dtype=vec3r), r: real, mu: real
+) -> vec3r:
+    """Transmittance from the viewer to the top along the view; 0 if the ray hits the ground."""
+    rt = atmosphere.top_radius
+    if r > rt:
+        r_mu = r * mu
+        discriminant = r_mu * r_mu - (r - rt) * (r + rt)
+        if discriminant < real(0.0) or r_mu > real(0.0):
+            return vec3r(real(1.0), real(1.0), real(1.0))
+        d = -r_mu - wp.sqrt(discriminant)
+        mu = wp.clamp((r_mu + d) / rt, real(-1.0), real(1.0))
+        r = rt
+    if ray_intersects_ground(atmosphere, r, mu):
+        return vec3r(real(0.0), real(0.0), real(0.0))
+    return transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r, mu)
+
+
+@wp.kernel
+def evaluate_sky(
+    atmosphere: Atmosphere,
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    scattering_table: wp.array4d(dtype=vec3r),
+    single_mie_table: wp.array4d(dtype=vec3r),
+    r: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    mu_s: wp.array(dtype=real),
+    nu: wp.array(dtype=real),
+    radiance: wp.array(dtype=vec3r),
+    view_transmittance: wp.array(dtype=vec3r),
+):
+    i = wp.tid()
+    radiance[i] = sky_radiance(atmosphere, scalars, scattering_table, single_mie_table, r[i], mu[i], mu_s[i], nu[i])
+    view_transmittance[i] = view_transmittance_to_top(atmosphere, transmittance, r[i], mu[i])
+
+
+@wp.kernel
+def evaluate_sun_and_sky_irradiance(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    transmittance: wp.array2d(dtype=vec3r),
+    irradiance_table: wp.array2d(dtype=vec3r),
+    r: wp.array(dtype=real),
+    mu_s: wp.array(dtype=real),
+    sun_irradiance: wp.array(dtype=vec3r),
+    sky_irradiance: wp.array(dtype=vec3r),
+):
+    """Irradiance on a horizontal surface at (r, mu_s): the sun's (direct) and the sky's."""
+    i = wp.tid()
+    sun_irradiance[i] = wp.cw_mul(spectral[SOLAR_IRRADIANCE], transmittance_to_sun(atmosphere, transmittance, r[i], mu_s[i])) * wp.max(mu_s[i], real(0.0))
+    sky_irradiance[i] = irradiance(atmosphere, irradiance_table, r[i], mu_s[i])
+
+
+@wp.kernel
+def evaluate_scattering_tables(
+    atmosphere: Atmosphere,
+    scattering_table: wp.array4d(dtype=vec3r),
+    single_mie_table: wp.array4d(dtype=vec3r),
+    r: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    mu_s: wp.array(dtype=real),
+    nu: wp.array(dtype=real),
+    ground: wp.array(dtype=wp.int32),
+    scattering_out: wp.array(dtype=vec3r),
+    single_mie_out: wp.array(dtype=vec3r),
+):
+    """Raw 4D lookups (no phase functions), with the ground flag given, as the tests need."""
+    i = wp.tid()
+    scattering_out[i] = scattering(atmosphere, scattering_table, r[i], mu[i], mu_s[i], nu[i], ground[i] != 0)
+    single_mie_out[i] = scattering(atmosphere, single_mie_table, r[i], mu[i], mu_s[i], nu[i], ground[i] != 0)
+
+
+@wp.kernel
+def evaluate_transmittance(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    intervals: int,
+    r: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    from_table: wp.array(dtype=vec3r),
+    direct: wp.array(dtype=vec3r),
+):
+    """Transmittance to the top at points: from the table, and by direct integration."""
+    i = wp.tid()
+    from_table[i] = transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r[i], mu[i])
+    direct[i] = compute_transmittance_to_top_atmosphere_boundary(atmosphere, spectral, scalars, r[i], mu[i], intervals)

@@ -1,0 +1,467 @@
+"""The precomputation: all stages in order, for k scattering orders, optionally under one wp.Tape.
+
+Bruneton's Algorithm 4.1, per group of three wavelengths (the kernels work on vec3; a spectral
+atmosphere of C wavelengths runs ceil(C / 3) groups, the last one padded with a copy of its last
+wavelength, whose gradient is dropped):
+
+  1. transmittance T;
+  2. direct irradiance E_0 (kept apart: the final irradiance table holds sky light only);
+  3. single scattering S_R, S_M; the combined table starts as S_R;
+  4. for n = 2..k: density J_n from L_{n-1} and E_{n-2}; indirect irradiance E_{n-1} from
+     L_{n-1}, added to the irradiance table; L_n from J_n, added (over P_R) to the combined table.
+
+Each stage writes a new array (no array is written twice), so the tape can replay the adjoints
+of every launch; the gradient of anything computed from the tables with respect to every
+parameter comes from one backward pass.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from . import kernel_variants
+from .errors import OptionError
+from .parameters import AtmosphereParameters
+from .tables import AtmosphereTables, TableSizes, table_sizes
+
+#: parameters key -> row of the per-group `spectral` array
+SPECTRAL_ROW_OF_KEY = {
+    "solar_irradiance_w_m2_nm": 0,
+    "rayleigh_scattering_per_m": 1,
+    "mie_scattering_per_m": 2,
+    "mie_extinction_per_m": 3,
+    "ozone_absorption_per_m": 4,
+    "ground_albedo": 5,
+}
+#: parameters key -> entry of the shared `scalars` array
+SCALAR_ENTRY_OF_KEY = {
+    "rayleigh_scale_height_m": 0,
+    "mie_scale_height_m": 1,
+    "mie_phase_g": 2,
+    "ozone_center_altitude_m": 3,
+    "ozone_width_m": 4,
+}
+MAX_ORDERS = 50
+
+ProgressCallback = Callable[[str], None]
+
+
+def print_progress(message: str) -> None:
+    print(f"[atmos-warp] {message}", file=sys.stderr, flush=True)
+
+
+@dataclass
+class _ChannelGroup:
+    """Three wavelengths computed together; `channels[k]` is the wavelength index of slot k."""
+
+    channels: tuple[int, int, int]
+    padded: tuple[bool, bool, bool]
+    spectral: wp.array
+    arrays: dict[str, wp.array] = field(default_factory=dict)
+
+
+class AtmospherePrecomputation:
+    """Runs the precomputation on Warp's CPU backend and keeps its arrays for lookups and gradients.
+
+    Use `precompute_tables` for plain tables; use this class directly (requires_grad=True) for
+    gradients: run(), then `sky_radiance(...)` inside the same recording, then `gradients(...)`.
+    """
+
+    def __init__(
+        self,
+        parameters: AtmosphereParameters,
+        sizes: str | TableSizes = "small",
+        orders: int = 4,
+        precision: str = "float32",
+        requires_grad: bool = False,
+        progress: ProgressCallback | None = None,
+    ) -> None:
+        if not isinstance(orders, (int, np.integer)) or not 1 <= orders <= MAX_ORDERS:
+            raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
+        self.parameters = parameters
+        self.sizes = table_sizes(sizes)
+        self.orders = int(orders)
+        self.precision = precision
+        self.k = kernel_variants.load(precision)
+        self.numpy_real = np.float64 if precision == "float64" else np.float32
+        self.requires_grad = requires_grad
+        self.progress = progress or (lambda message: None)
+        self.device = "cpu"
+        self.tape = wp.Tape() if requires_grad else None
+        self.timings_s: dict[str, float] = {}
+        self._build_inputs()
+
+    # ------------------------------------------------------------------ inputs
+    def _array(self, data, dtype, grad: bool | None = None) -> wp.array:
+        return wp.array(data, dtype=dtype, device=self.device, requires_grad=self.requires_grad if grad is None else grad)
+
+    def _zeros(self, shape, dtype=None) -> wp.array:
+        return wp.zeros(shape, dtype=dtype or self.k.precision.vec3r, device=self.device, requires_grad=self.requires_grad)
+
+    def _build_inputs(self) -> None:
+        p = self.parameters
+        k = self.k
+        self.atmosphere = k.geometry.Atmosphere()
+        self.atmosphere.bottom_radius = k.precision.real(p.bottom_radius_m)
+        self.atmosphere.top_radius = k.precision.real(p.top_radius_m)
+        self.atmosphere.mu_s_min = k.precision.real(p.mu_s_min)
+        self.atmosphere.sun_angular_radius = k.precision.real(p.sun_angular_radius_rad)
+
+        scalars = np.zeros(k.precision.SCALAR_ENTRIES, dtype=self.numpy_real)
+        for key, entry in SCALAR_ENTRY_OF_KEY.items():
+            scalars[entry] = getattr(p, key)
+        self.scalars = self._array(scalars, k.precision.real)
+
+        self.groups: list[_ChannelGroup] = []
+        n = p.n_wavelengths
+        for start in range(0, n, 3):
+            channels = tuple(min(start + slot, n - 1) for slot in range(3))
+            padded = tuple(start + slot >= n for slot in range(3))
+            spectral = np.zeros((k.precision.SPECTRAL_ROWS, 3), dtype=self.numpy_real)
+            for key, row in SPECTRAL_ROW_OF_KEY.items():
+                spectral[row] = p.array(key)[list(channels)]
+            self.groups.append(_ChannelGroup(channels, padded, self._array(spectral, k.precision.vec3r)))
+
+        s = self.sizes
+        # Density sphere: theta_l = (l + 0.5) pi / n, phi_m = (m + 0.5) pi / n, m < 2n.
+        n_theta = s.density_sphere_samples
+        theta = (np.arange(n_theta) + 0.5) * math.pi / n_theta
+        phi = (np.arange(2 * n_theta) + 0.5) * math.pi / n_theta
+        real = k.precision.real
+        self.density_cos_thetas = self._array(np.cos(theta).astype(self.numpy_real), real, grad=False)
+        self.density_sin_thetas = self._array(np.sin(theta).astype(self.numpy_real), real, grad=False)
+        self.density_cos_phis = self._array(np.cos(phi).astype(self.numpy_real), real, grad=False)
+        self.density_sin_phis = self._array(np.sin(phi).astype(self.numpy_real), real, grad=False)
+        self.density_solid_angle_factor = real((math.pi / n_theta) ** 2)
+        # Irradiance hemisphere: theta_j = (j + 0.5) pi / n, j < n/2; phi_i = (i + 0.5) pi / n, i < 2n.
+        n_irr = s.irradiance_hemisphere_samples
+        theta = (np.arange(n_irr // 2) + 0.5) * math.pi / n_irr
+        phi = (np.arange(2 * n_irr) + 0.5) * math.pi / n_irr
+        tt, pp = np.meshgrid(theta, phi, indexing="ij")
+        directions = np.stack([np.cos(pp) * np.sin(tt), np.sin(pp) * np.sin(tt), np.cos(tt)], axis=-1).reshape(-1, 3)
+        solid_angles = ((math.pi / n_irr) ** 2 * np.sin(tt)).reshape(-1)
+        self.irradiance_directions = self._array(directions.astype(self.numpy_real), k.precision.vec3r, grad=False)
+        self.irradiance_solid_angles = self._array(solid_angles.astype(self.numpy_real), real, grad=False)
+
+    # ------------------------------------------------------------------ stages
+    def _timed(self, name: str, function: Callable[[], None]) -> None:
+        start = time.perf_counter()
+        function()
+        elapsed = time.perf_counter() - start
+        self.timings_s[name] = self.timings_s.get(name, 0.0) + elapsed
+        self.progress(f"{name}: {elapsed:.2f} s")
+
+    def _launch(self, kernel, dim, inputs) -> None:
+        wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+
+    def run(self) -> "AtmospherePrecomputation":
+        if self.tape is not None:
+            with self.tape:
+                self._run_stages()
+        else:
+            self._run_stages()
+        return self
+
+    def _run_stages(self) -> None:
+        s = self.sizes
+        k = self.k
+        atmosphere = self.atmosphere
+        scattering_shape = s.scattering_shape
+        n_groups = len(self.groups)
+        for index, group in enumerate(self.groups):
+            label = "" if n_groups == 1 else f"wavelengths {index + 1}/{n_groups}: "
+            a = group.arrays
+            a["transmittance"] = self._zeros((s.transmittance_r, s.transmittance_mu))
+            self._timed(
+                f"{label}transmittance",
+                lambda: self._launch(
+                    k.transmittance.compute_transmittance_table,
+                    (s.transmittance_r, s.transmittance_mu),
+                    [atmosphere, group.spectral, self.scalars, s.transmittance_intervals, a["transmittance"]],
+                ),
+            )
+            a["direct_irradiance"] = self._zeros((s.irradiance_r, s.irradiance_mu_s))
+            self._timed(
+                f"{label}direct irradiance",
+                lambda: self._launch(
+                    k.irradiance.compute_direct_irradiance_table,
+                    (s.irradiance_r, s.irradiance_mu_s),
+                    [atmosphere, group.spectral, a["transmittance"], a["direct_irradiance"]],
+                ),
+            )
+            a["single_rayleigh"] = self._zeros(scattering_shape)
+            a["single_mie"] = self._zeros(scattering_shape)
+            self._timed(
+                f"{label}single scattering",
+                lambda: self._launch(
+                    k.single_scattering.compute_single_scattering_table,
+                    scattering_shape,
+                    [
+                        atmosphere,
+                        group.spectral,
+                        self.scalars,
+                        a["transmittance"],
+                        s.single_scattering_intervals,
+                        a["single_rayleigh"],
+                        a["single_mie"],
+                    ],
+                ),
+            )
+            scattering = a["single_rayleigh"]
+            irradiance = self._zeros((s.irradiance_r, s.irradiance_mu_s))
+            ground_irradiance = a["direct_irradiance"]  # E_{n-2} for the density of order n
+            previous_order = a["single_rayleigh"]  # L_{n-1} for n >= 3 (unused at n = 2)
+            for order in range(2, self.orders + 1):
+                density = self._zeros(scattering_shape)
+                self._timed(
+                    f"{label}order {order}/{self.orders}: scattering density",
+                    lambda: self._launch(
+                        k.multiple_scattering.compute_scattering_density_table,
+                        scattering_shape,
+                        [
+                            atmosphere,
+                            group.spectral,
+                            self.scalars,
+                            a["transmittance"],
+                            a["single_rayleigh"],
+                            a["single_mie"],
+                            previous_order,
+                            ground_irradiance,
+                            self.density_cos_thetas,
+                            self.density_sin_thetas,
+                            self.density_cos_phis,
+                            self.density_sin_phis,
+                            self.density_solid_angle_factor,
+                            order,
+                            density,
+                        ],
+                    ),
+                )
+                indirect = self._zeros((s.irradiance_r, s.irradiance_mu_s))
+                self._timed(
+                    f"{label}order {order}/{self.orders}: indirect irradiance",
+                    lambda: self._launch(
+                        k.irradiance.compute_indirect_irradiance_table,
+                        (s.irradiance_r, s.irradiance_mu_s),
+                        [
+                            atmosphere,
+                            self.scalars,
+                            a["single_rayleigh"],
+                            a["single_mie"],
+                            previous_order,
+                            self.irradiance_directions,
+                            self.irradiance_solid_angles,
+                            order - 1,
+                            indirect,
+                        ],
+                    ),
+                )
+                irradiance_sum = self._zeros((s.irradiance_r, s.irradiance_mu_s))
+                self._launch(k.irradiance.add_2d, (s.irradiance_r, s.irradiance_mu_s), [irradiance, indirect, irradiance_sum])
+                irradiance = irradiance_sum
+                delta_multiple = self._zeros(scattering_shape)
+                scattering_after = self._zeros(scattering_shape)
+                self._timed(
+                    f"{label}order {order}/{self.orders}: multiple scattering",
+                    lambda: self._launch(
+                        k.multiple_scattering.compute_multiple_scattering_table,
+                        scattering_shape,
+                        [
+                            atmosphere,
+                            a["transmittance"],
+                            density,
+                            s.multiple_scattering_intervals,
+                            scattering,
+                            delta_multiple,
+                            scattering_after,
+                        ],
+                    ),
+                )
+                scattering = scattering_after
+                ground_irradiance = indirect
+                previous_order = delta_multiple
+            a["scattering"] = scattering
+            a["irradiance"] = irradiance
+
+    # ------------------------------------------------------------------ results
+    def _gather(self, name: str) -> np.ndarray:
+        """A table of all groups as one numpy array, channel last, padding dropped."""
+        n = self.parameters.n_wavelengths
+        first = self.groups[0].arrays[name].numpy()
+        out = np.zeros(first.shape[:-1] + (n,), dtype=np.float32)
+        for group in self.groups:
+            values = group.arrays[name].numpy()
+            for slot, channel in enumerate(group.channels):
+                if not group.padded[slot]:
+                    out[..., channel] = values[..., slot]
+        return out
+
+    def tables(self) -> AtmosphereTables:
+        return AtmosphereTables(
+            parameters=self.parameters,
+            sizes=self.sizes,
+            orders=self.orders,
+            transmittance=self._gather("transmittance"),
+            scattering=self._gather("scattering"),
+            single_mie_scattering=self._gather("single_mie"),
+            irradiance=self._gather("irradiance"),
+            single_scattering_only=self.orders == 1,
+            timings_s=dict(self.timings_s),
+        )
+
+    # ------------------------------------------------------------------ lookups on the live arrays
+    def sky_radiance(self, r, mu, mu_s, nu) -> tuple[list[wp.array], list[wp.array]]:
+        """Sky radiance and view transmittance at query points (recorded on the tape if any).
+
+        Returns per-group Warp arrays (radiance, transmittance); `to_channels` makes (n, C)
+        numpy arrays of them, and `gradients` takes them with cotangents.
+        """
+        radiance, transmittance = self._evaluate(
+            self.k.sky.evaluate_sky,
+            lambda g: [self.atmosphere, self.scalars, g.arrays["transmittance"], g.arrays["scattering"], g.arrays["single_mie"]],
+            self._queries(r, mu, mu_s, nu),
+            2,
+        )
+        return radiance, transmittance
+
+    @classmethod
+    def from_tables(cls, tables: AtmosphereTables, precision: str = "float32") -> "AtmospherePrecomputation":
+        """Lookups on tables computed earlier (or loaded from a file); no gradients."""
+        self = cls(tables.parameters, tables.sizes, tables.orders, precision=precision)
+        names = {"transmittance": "transmittance", "scattering": "scattering", "single_mie": "single_mie_scattering", "irradiance": "irradiance"}
+        for group in self.groups:
+            for name, attribute in names.items():
+                values = getattr(tables, attribute)[..., list(group.channels)].astype(self.numpy_real)
+                group.arrays[name] = self._array(values, self.k.precision.vec3r)
+        return self
+
+    def _evaluate(self, kernel, group_inputs: Callable[[_ChannelGroup], list], queries: list, n_outputs: int) -> list[list[wp.array]]:
+        """Launch a per-point kernel for every group: inputs = group_inputs(group) + queries + outputs."""
+        n = len(queries[0])
+        outputs = [[] for _ in range(n_outputs)]
+
+        def launch() -> None:
+            for group in self.groups:
+                results = [self._zeros(n) for _ in range(n_outputs)]
+                self._launch(kernel, n, [*group_inputs(group), *queries, *results])
+                for collected, result in zip(outputs, results):
+                    collected.append(result)
+
+        if self.tape is not None:
+            with self.tape:
+                launch()
+        else:
+            launch()
+        return outputs
+
+    def _queries(self, *arrays) -> list[wp.array]:
+        return [self._array(np.asarray(x, dtype=self.numpy_real).ravel(), self.k.precision.real, grad=False) for x in arrays]
+
+    def transmittance_at_points(self, r, mu) -> tuple[np.ndarray, np.ndarray]:
+        """(from the table, by direct integration) transmittance to the top, (n, C) each."""
+        from_table, direct = self._evaluate(
+            self.k.sky.evaluate_transmittance,
+            lambda g: [self.atmosphere, g.spectral, self.scalars, g.arrays["transmittance"], self.sizes.transmittance_intervals],
+            self._queries(r, mu),
+            2,
+        )
+        return self.to_channels(from_table), self.to_channels(direct)
+
+    def _ground_flags(self, ground) -> wp.array:
+        return wp.array(np.asarray(ground, dtype=np.int32).ravel(), dtype=wp.int32, device=self.device)
+
+    def single_scattering_at_points(self, r, mu, mu_s, nu, ground) -> tuple[np.ndarray, np.ndarray]:
+        """Direct single scattering (Rayleigh, Mie), reduced (no phase), using the transmittance table."""
+        rayleigh, mie = self._evaluate(
+            self.k.single_scattering.compute_single_scattering_at_points,
+            lambda g: [self.atmosphere, g.spectral, self.scalars, g.arrays["transmittance"], self.sizes.single_scattering_intervals],
+            [*self._queries(r, mu, mu_s, nu), self._ground_flags(ground)],
+            2,
+        )
+        return self.to_channels(rayleigh), self.to_channels(mie)
+
+    def scattering_tables_at_points(self, r, mu, mu_s, nu, ground) -> tuple[np.ndarray, np.ndarray]:
+        """4D lookups of the combined scattering and the single Mie tables (no phase functions)."""
+        combined, mie = self._evaluate(
+            self.k.sky.evaluate_scattering_tables,
+            lambda g: [self.atmosphere, g.arrays["scattering"], g.arrays["single_mie"]],
+            [*self._queries(r, mu, mu_s, nu), self._ground_flags(ground)],
+            2,
+        )
+        return self.to_channels(combined), self.to_channels(mie)
+
+    def sun_and_sky_irradiance(self, r, mu_s) -> tuple[np.ndarray, np.ndarray]:
+        """Irradiance on a horizontal surface at (r, mu_s): (sun, sky), (n, C) each, W m^-2 nm^-1."""
+        sun, sky = self._evaluate(
+            self.k.sky.evaluate_sun_and_sky_irradiance,
+            lambda g: [self.atmosphere, g.spectral, g.arrays["transmittance"], g.arrays["irradiance"]],
+            self._queries(r, mu_s),
+            2,
+        )
+        return self.to_channels(sun), self.to_channels(sky)
+
+    def to_channels(self, per_group: list[wp.array]) -> np.ndarray:
+        n = self.parameters.n_wavelengths
+        out = np.zeros((per_group[0].shape[0], n), dtype=np.float64)
+        for group, values in zip(self.groups, per_group):
+            values = values.numpy()
+            for slot, channel in enumerate(group.channels):
+                if not group.padded[slot]:
+                    out[:, channel] = values[:, slot]
+        return out
+
+    def from_channels(self, values: np.ndarray) -> list[np.ndarray]:
+        """(n, C) -> per-group (n, 3) arrays (padding slots zero), e.g. for cotangents."""
+        values = np.asarray(values, dtype=self.numpy_real)
+        out = []
+        for group in self.groups:
+            block = np.zeros((values.shape[0], 3), dtype=self.numpy_real)
+            for slot, channel in enumerate(group.channels):
+                if not group.padded[slot]:
+                    block[:, slot] = values[:, channel]
+            out.append(block)
+        return out
+
+    def gradients(self, outputs: dict[int, tuple[list[wp.array], np.ndarray]] | list[tuple[list[wp.array], np.ndarray]]) -> dict[str, np.ndarray | float]:
+        """Backward pass: d(sum of cotangent * output)/d(parameter) for every differentiable key.
+
+        `outputs` is a list of (per-group output arrays, (n, C) cotangent) pairs. The tape is
+        zeroed first, so this can be called several times with different cotangents.
+        """
+        if self.tape is None:
+            raise RuntimeError("gradients need AtmospherePrecomputation(requires_grad=True)")
+        self.tape.zero()
+        grads = {}
+        for arrays, cotangent in outputs:
+            for array, block in zip(arrays, self.from_channels(cotangent)):
+                grads[array] = wp.array(block, dtype=self.k.precision.vec3r, device=self.device)
+        self.tape.backward(grads=grads)
+        n = self.parameters.n_wavelengths
+        result: dict[str, np.ndarray | float] = {key: np.zeros(n) for key in SPECTRAL_ROW_OF_KEY}
+        for group in self.groups:
+            spectral_grad = group.spectral.grad.numpy()
+            for key, row in SPECTRAL_ROW_OF_KEY.items():
+                for slot, channel in enumerate(group.channels):
+                    if not group.padded[slot]:
+                        result[key][channel] += spectral_grad[row, slot]
+        scalar_grad = self.scalars.grad.numpy()
+        for key, entry in SCALAR_ENTRY_OF_KEY.items():
+            result[key] = float(scalar_grad[entry])
+        return result
+
+
+def precompute_tables(
+    parameters: AtmosphereParameters,
+    sizes: str | TableSizes = "small",
+    orders: int = 4,
+    progress: ProgressCallback | None = None,
+) -> AtmosphereTables:
+    """The tables of an atmosphere (float32, no gradients)."""
+    return AtmospherePrecomputation(parameters, sizes, orders, progress=progress).run().tables()
