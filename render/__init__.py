@@ -1,0 +1,1 @@
+"""Rendering helpers: image files in and out (image_io) and camera models (cameras)."""
