@@ -27,7 +27,9 @@ def initialize_warp() -> None:
     """wp.init() once, quietly, on the CPU."""
     global _initialized
     if not _initialized:
-        wp.config.quiet = os.environ.get("ATMOS_WARP_VERBOSE_WARP", "") == ""
+        if os.environ.get("ATMOS_WARP_VERBOSE_WARP", "") == "":
+            # Warp's banner and per-module load lines would go to stdout, mixed with our output.
+            wp.config.log_level = wp.LOG_WARNING
         wp.init()
         _initialized = True
 

@@ -1,0 +1,78 @@
+"""A disk cache of precomputed tables, keyed by what determines them.
+
+The key hashes the parameters, the table sizes, the number of orders, the table format version
+and the source of the kernels (so a code change never serves stale tables). Entries are written
+atomically (a Ctrl-C leaves nothing half-written), carry a checksum, and are verified on load:
+a corrupt or mismatching entry is reported, deleted and rebuilt, never used.
+
+Location: $ATMOS_WARP_CACHE, else ~/.cache/atmos-warp/tables.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+
+from .errors import InputFileError
+from .parameters import AtmosphereParameters
+from .precompute import ProgressCallback, precompute_tables
+from .tables import TABLES_FORMAT_VERSION, AtmosphereTables, TableSizes, table_sizes
+
+
+def cache_folder() -> Path:
+    configured = os.environ.get("ATMOS_WARP_CACHE")
+    return Path(configured).expanduser() if configured else Path.home() / ".cache" / "atmos-warp" / "tables"
+
+
+@lru_cache(maxsize=1)
+def kernel_source_hash() -> str:
+    digest = hashlib.sha256()
+    for path in sorted((Path(__file__).parent / "kernels").glob("*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def cache_key(parameters: AtmosphereParameters, sizes: TableSizes, orders: int) -> str:
+    description = {
+        "parameters": parameters.to_dict(),
+        "sizes": sizes.to_dict(),
+        "orders": orders,
+        "format": TABLES_FORMAT_VERSION,
+        "kernels": kernel_source_hash(),
+    }
+    return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def cached_tables(
+    parameters: AtmosphereParameters,
+    sizes: str | TableSizes = "bruneton",
+    orders: int = 4,
+    progress: ProgressCallback | None = None,
+    folder: Path | None = None,
+) -> AtmosphereTables:
+    """The tables from the cache, or computed (and stored) if absent, stale or corrupt."""
+    sizes = table_sizes(sizes)
+    say = progress or (lambda message: None)
+    folder = folder or cache_folder()
+    path = folder / f"{cache_key(parameters, sizes, orders)}.npz"
+    if path.exists():
+        try:
+            tables = AtmosphereTables.load(path)
+            if tables.parameters == parameters and tables.sizes == sizes and tables.orders == orders:
+                say(f"tables from the cache: {path}")
+                return tables
+            say(f"cache entry {path} does not match its key; rebuilding it")
+        except InputFileError as error:
+            say(f"cache entry unusable ({error}); rebuilding it")
+        path.unlink(missing_ok=True)
+    tables = precompute_tables(parameters, sizes, orders, progress=progress)
+    try:
+        tables.save(path)
+        say(f"tables cached in {path}")
+    except (OSError, InputFileError) as error:  # a read-only cache must not stop the work
+        say(f"tables not cached ({error})")
+    return tables
