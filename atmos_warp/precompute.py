@@ -175,6 +175,30 @@ class AtmospherePrecomputation:
         atmosphere = self.atmosphere
         scattering_shape = s.scattering_shape
         n_groups = len(self.groups)
+        # Phase factors towards each texel's view, for every sphere direction (depends on g only).
+        self.view_phases = self._zeros(
+            (s.scattering_r, s.scattering_mu, self.density_cos_thetas.shape[0] * self.density_cos_phis.shape[0]),
+            dtype=k.precision.vec2r,
+        )
+        if self.orders >= 2:
+            self._timed(
+                "view phase table",
+                lambda: self._launch(
+                    k.multiple_scattering.compute_view_phase_table,
+                    self.view_phases.shape,
+                    [
+                        atmosphere,
+                        self.scalars,
+                        self.density_cos_thetas,
+                        self.density_sin_thetas,
+                        self.density_cos_phis,
+                        self.density_solid_angle_factor,
+                        s.scattering_nu,
+                        s.scattering_mu_s,
+                        self.view_phases,
+                    ],
+                ),
+            )
         for index, group in enumerate(self.groups):
             label = "" if n_groups == 1 else f"wavelengths {index + 1}/{n_groups}: "
             a = group.arrays
@@ -238,7 +262,7 @@ class AtmospherePrecomputation:
                             self.density_sin_thetas,
                             self.density_cos_phis,
                             self.density_sin_phis,
-                            self.density_solid_angle_factor,
+                            self.view_phases,
                             order,
                             density,
                         ],

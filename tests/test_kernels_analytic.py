@@ -129,20 +129,21 @@ def constant_table(shape, value):
 def test_uniform_incoming_radiance_gives_density_beta_times_radiance(setup):
     """J = L (beta_R rho_R + beta_M rho_M) when L is the same from every direction and the ground is black."""
     parameters = earth().replace(ground_albedo=0.0, mie_phase_g=0.0)
-    p = AtmospherePrecomputation(parameters, "tiny", orders=1, precision="float64")
+    p = AtmospherePrecomputation(parameters, "tiny", orders=2, precision="float64")
     shape = p.sizes.scattering_shape
     radiance = 0.7
     density = wp.zeros(shape, dtype=vec3d)
     transmittance = constant_table((p.sizes.transmittance_r, p.sizes.transmittance_mu), 1.0)
     irradiance = constant_table((p.sizes.irradiance_r, p.sizes.irradiance_mu_s), 0.0)
     incoming = constant_table(shape, radiance)
+    p.run()  # for its view phase table; the tables it computes are not used here
     wp.launch(
         k.multiple_scattering.compute_scattering_density_table,
         dim=shape,
         inputs=[
             p.atmosphere, p.groups[0].spectral, p.scalars, transmittance, incoming, incoming, incoming, irradiance,
             p.density_cos_thetas, p.density_sin_thetas, p.density_cos_phis, p.density_sin_phis,
-            p.density_solid_angle_factor, 3, density,
+            p.view_phases, 3, density,
         ],
     )
     j = density.numpy()

@@ -37,10 +37,39 @@ from .geometry import (
     scattering_uvwz_from_r_mu_mu_s_nu,
 )
 from .phase import mie_phase, rayleigh_phase
-from .precision import GROUND_ALBEDO, MIE_PHASE_G, MIE_SCATTERING, PI, RAYLEIGH_SCATTERING, real, vec3r
+from .precision import GROUND_ALBEDO, MIE_PHASE_G, MIE_SCATTERING, PI, RAYLEIGH_SCATTERING, real, vec2r, vec3r
 from .profiles import mie_density, rayleigh_density
 from .scattering_lookup import irradiance, scattering
 from .transmittance import transmittance_along_ray
+
+
+@wp.kernel
+def compute_view_phase_table(
+    atmosphere: Atmosphere,
+    scalars: wp.array(dtype=real),
+    cos_thetas: wp.array(dtype=real),
+    sin_thetas: wp.array(dtype=real),
+    cos_phis: wp.array(dtype=real),
+    solid_angle_factor: real,
+    size_nu: int,
+    size_mu_s: int,
+    phases: wp.array3d(dtype=vec2r),
+):
+    """(P_R, P_M)(omega . omega_i) d omega_i for every (r, mu) texel row and sphere direction.
+
+    The phase factor towards the viewer depends on the texel's mu (and r, through the mu
+    mapping) but not on mu_s or nu: computed once here, it serves NU x MU_S texels each.
+    """
+    i_r, i_mu, k = wp.tid()
+    x = scattering_texel_to_r_mu_mu_s_nu(atmosphere, i_r, i_mu, 0, 0, phases.shape[0], phases.shape[1], size_nu, size_mu_s)
+    mu = x[1]
+    n_phi = cos_phis.shape[0]
+    l = k / n_phi
+    m = k - l * n_phi
+    omega_x = wp.sqrt(wp.max(real(1.0) - mu * mu, real(0.0)))
+    nu2 = omega_x * cos_phis[m] * sin_thetas[l] + mu * cos_thetas[l]
+    d_omega = solid_angle_factor * sin_thetas[l]
+    phases[i_r, i_mu, k] = vec2r(rayleigh_phase(nu2) * d_omega, mie_phase(scalars[MIE_PHASE_G], nu2) * d_omega)
 
 
 # Row 0: sum of incident radiance x P_R x d omega; row 1: the same with P_M.
@@ -61,9 +90,10 @@ def incident_radiance_phase_integrals(
     sin_thetas: wp.array(dtype=real),
     cos_phis: wp.array(dtype=real),
     sin_phis: wp.array(dtype=real),
-    solid_angle_factor: real,
+    phases: wp.array3d(dtype=vec2r),
     order: int,
     i_r: int,
+    i_mu: int,
     i_mu_s: int,
     r: real,
     mu: real,
@@ -97,8 +127,8 @@ def incident_radiance_phase_integrals(
         u_mu = scattering_uvwz_from_r_mu_mu_s_nu(
             atmosphere, r, cos_theta, mu_s, real(0.0), ground, size_r, size_mu, size_mu_s
         )[2]
-        d_omega = solid_angle_factor * sin_theta
-        for m in range(cos_phis.shape[0]):
+        n_phi = cos_phis.shape[0]
+        for m in range(n_phi):
             omega_i_x = cos_phis[m] * sin_theta
             omega_i_y = sin_phis[m] * sin_theta
             nu1 = sun_x * omega_i_x + sun_y * omega_i_y + mu_s * cos_theta
@@ -116,9 +146,9 @@ def incident_radiance_phase_integrals(
                 incident += wp.cw_mul(
                     reflected, irradiance(atmosphere, ground_irradiance, atmosphere.bottom_radius, ground_mu_s)
                 )
-            nu2 = omega_x * omega_i_x + mu * cos_theta
-            with_rayleigh_phase += incident * (rayleigh_phase(nu2) * d_omega)
-            with_mie_phase += incident * (mie_phase(g, nu2) * d_omega)
+            phase = phases[i_r, i_mu, l * n_phi + m]
+            with_rayleigh_phase += incident * phase[0]
+            with_mie_phase += incident * phase[1]
     return PhaseIntegrals(
         with_rayleigh_phase[0],
         with_rayleigh_phase[1],
@@ -143,7 +173,7 @@ def compute_scattering_density_table(
     sin_thetas: wp.array(dtype=real),
     cos_phis: wp.array(dtype=real),
     sin_phis: wp.array(dtype=real),
-    solid_angle_factor: real,
+    phases: wp.array3d(dtype=vec2r),
     order: int,
     density: wp.array4d(dtype=vec3r),
 ):
@@ -158,7 +188,7 @@ def compute_scattering_density_table(
     )
     integrals = incident_radiance_phase_integrals(
         atmosphere, spectral, scalars, transmittance, single_rayleigh, single_mie, multiple, ground_irradiance,
-        cos_thetas, sin_thetas, cos_phis, sin_phis, solid_angle_factor, order, i_r, i_mu_s, x[0], x[1], x[2], x[3],
+        cos_thetas, sin_thetas, cos_phis, sin_phis, phases, order, i_r, i_mu, i_mu_s, x[0], x[1], x[2], x[3],
     )
     altitude = x[0] - atmosphere.bottom_radius
     rayleigh_coefficient = spectral[RAYLEIGH_SCATTERING] * rayleigh_density(scalars, altitude)

@@ -1,0 +1,110 @@
+"""Benchmark of the precomputation: seconds per stage, forward, forward + backward, peak memory.
+
+    .venv/bin/python benchmarks/precompute_benchmark.py [--sizes small,bruneton] [--wavelengths 3,47] [--orders 4]
+
+Prints one table (stage, size, wavelengths, seconds, ratio). The ratio of a stage is its share
+of the forward time; of 'forward' the ratio to the 60 s target (Bruneton size, 3 wavelengths);
+of 'forward+backward' the ratio to the forward (target <= 4). Peak memory is the process's
+maximum resident set, measured in a fresh subprocess per configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+FORWARD_TARGET_S = 60.0
+BRUNETON_CPU_REFERENCE_47_S = 776.0  # his double-precision CPU reference, 4 orders, both cores
+
+
+def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
+    """Run in this process: one forward (and optionally forward + backward) precompute."""
+    import resource
+
+    import numpy as np
+
+    from atmos_warp.parameters import SPECTRAL_WAVELENGTHS_NM, earth
+    from atmos_warp.precompute import AtmospherePrecomputation
+
+    parameters = earth() if n_wavelengths == 3 else earth(SPECTRAL_WAVELENGTHS_NM[:n_wavelengths])
+    # Compile (or load from the kernel cache) outside the timings.
+    AtmospherePrecomputation(parameters, "tiny", 2).run()
+    if backward:
+        AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True).run()
+    start = time.perf_counter()
+    forward = AtmospherePrecomputation(parameters, size, orders).run()
+    forward_s = time.perf_counter() - start
+    stages: dict[str, float] = {}
+    for name, seconds in forward.timings_s.items():
+        stage = name.split(": ", 1)[-1] if name.startswith("wavelengths") else name
+        stage = stage.split(": ", 1)[-1] if stage.startswith("order") else stage
+        stages[stage] = stages.get(stage, 0.0) + seconds
+    result = {"forward_s": forward_s, "stages_s": stages}
+    if backward:
+        rng = np.random.default_rng(0)
+        n = 1000
+        start = time.perf_counter()
+        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True).run()
+        radiance, _ = differentiable.sky_radiance(
+            np.full(n, parameters.bottom_radius_m), rng.uniform(-1, 1, n), rng.uniform(-0.2, 1, n), rng.uniform(-1, 1, n)
+        )
+        middle = time.perf_counter()
+        differentiable.gradients([(radiance, np.ones((n, parameters.n_wavelengths)))])
+        end = time.perf_counter()
+        result.update(taped_forward_s=middle - start, backward_s=end - middle, forward_backward_s=end - start)
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", default="small,bruneton")
+    parser.add_argument("--wavelengths", default="3,47")
+    parser.add_argument("--orders", type=int, default=4)
+    parser.add_argument("--no-backward", action="store_true")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--json", type=Path, help="also write the results as JSON")
+    args = parser.parse_args()
+    if args.child:
+        size, n, orders, backward = args.child.split(":")
+        print(json.dumps(measure(size, int(n), int(orders), backward == "1")))
+        return
+    rows = []
+    results = {}
+    env = dict(os.environ, PYTHONPATH=str(REPOSITORY), WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache")))
+    for size in args.sizes.split(","):
+        for n in (int(x) for x in args.wavelengths.split(",")):
+            # Backward at Bruneton size with 47 wavelengths needs ~16 GB of tape; measure it at 3.
+            backward = not args.no_backward and not (size == "bruneton" and n > 3)
+            child = f"{size}:{n}:{args.orders}:{int(backward)}"
+            output = subprocess.run(
+                [sys.executable, __file__, "--child", child], env=env, capture_output=True, text=True, check=True
+            ).stdout
+            result = json.loads(output.strip().splitlines()[-1])
+            results[f"{size}/{n}"] = result
+            forward = result["forward_s"]
+            for stage, seconds in result["stages_s"].items():
+                rows.append((stage, size, n, seconds, seconds / forward))
+            target = FORWARD_TARGET_S if size == "bruneton" else float("nan")
+            rows.append(("forward", size, n, forward, forward / target))
+            if size == "bruneton" and n == 47:
+                rows.append(("forward vs Bruneton CPU reference (776 s)", size, n, forward, forward / BRUNETON_CPU_REFERENCE_47_S))
+            if backward:
+                rows.append(("forward+backward", size, n, result["forward_backward_s"], result["forward_backward_s"] / forward))
+                rows.append(("backward/forward", size, n, result["backward_s"], result["backward_s"] / result["taped_forward_s"]))
+            rows.append(("peak memory (MB)", size, n, result["peak_rss_mb"], float("nan")))
+    print(f"{'stage':44s} {'size':9s} {'λ':>3s} {'seconds':>10s} {'ratio':>7s}")
+    for stage, size, n, seconds, ratio in rows:
+        print(f"{stage:44s} {size:9s} {n:3d} {seconds:10.2f} {ratio:7.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
