@@ -18,6 +18,7 @@ parameter comes from one backward pass.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ import warp as wp
 
 from . import kernel_variants
 from .errors import OptionError
+from .parallel import RowSplitter, SharedArrays
 from .parameters import AtmosphereParameters
 from .tables import AtmosphereTables, TableSizes, table_sizes
 
@@ -82,6 +84,7 @@ class AtmospherePrecomputation:
         precision: str = "float32",
         requires_grad: bool = False,
         progress: ProgressCallback | None = None,
+        workers: int | None = None,
     ) -> None:
         if not isinstance(orders, (int, np.integer)) or not 1 <= orders <= MAX_ORDERS:
             raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
@@ -96,14 +99,39 @@ class AtmospherePrecomputation:
         self.device = "cpu"
         self.tape = wp.Tape() if requires_grad else None
         self.timings_s: dict[str, float] = {}
+        self.workers = self._choose_workers(workers)
+        self._shared = SharedArrays() if self.workers > 1 else None
+        self._splitter: RowSplitter | None = None
         self._build_inputs()
+
+    def _choose_workers(self, workers: int | None) -> int:
+        """Two processes for large forward precomputes (float32, no tape); one otherwise."""
+        if self.requires_grad or self.precision != "float32":
+            return 1
+        if workers is None:
+            configured = os.environ.get("ATMOS_WARP_WORKERS")
+            if configured:
+                workers = int(configured)
+            else:
+                large = self.sizes.scattering_texels >= 200_000
+                workers = 2 if large and (os.cpu_count() or 1) >= 2 else 1
+        if workers not in (1, 2):
+            raise OptionError(f"workers = {workers!r}: valid values are 1 and 2")
+        return workers
 
     # ------------------------------------------------------------------ inputs
     def _array(self, data, dtype, grad: bool | None = None) -> wp.array:
+        if self._shared is not None:
+            data = np.asarray(data)
+            shape = data.shape[:-1] if dtype not in (self.k.precision.real, wp.int32) else data.shape
+            return self._shared.array(data, shape, dtype)
         return wp.array(data, dtype=dtype, device=self.device, requires_grad=self.requires_grad if grad is None else grad)
 
     def _zeros(self, shape, dtype=None) -> wp.array:
-        return wp.zeros(shape, dtype=dtype or self.k.precision.vec3r, device=self.device, requires_grad=self.requires_grad)
+        dtype = dtype or self.k.precision.vec3r
+        if self._shared is not None:
+            return self._shared.array(None, shape, dtype)
+        return wp.zeros(shape, dtype=dtype, device=self.device, requires_grad=self.requires_grad)
 
     def _build_inputs(self) -> None:
         p = self.parameters
@@ -161,12 +189,32 @@ class AtmospherePrecomputation:
     def _launch(self, kernel, dim, inputs) -> None:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
+    def _launch_rows(self, module_name: str, kernel_name: str, dim, inputs) -> None:
+        """Launch a kernel whose last argument is r_offset, over both processes if there are two."""
+        kernel = getattr(getattr(self.k, module_name), kernel_name)
+        if self._splitter is not None:
+            self._splitter.launch(kernel, module_name, kernel_name, tuple(dim), inputs)
+        else:
+            wp.launch(kernel, dim=dim, inputs=[*inputs, 0], device=self.device)
+
     def run(self) -> "AtmospherePrecomputation":
         if self.tape is not None:
             with self.tape:
                 self._run_stages()
-        else:
+            return self
+        if self._shared is not None:
+            start = time.perf_counter()
+            self._splitter = RowSplitter(self._shared)
+            self.progress(f"worker process started ({time.perf_counter() - start:.2f} s): 2 cores")
+        try:
             self._run_stages()
+        finally:
+            if self._splitter is not None:
+                self._splitter.close()
+                self._splitter = None
+            if self._shared is not None:
+                self._shared.release()
+                self._shared = None  # later arrays (lookups) are ordinary ones
         return self
 
     def _run_stages(self) -> None:
@@ -183,8 +231,9 @@ class AtmospherePrecomputation:
         if self.orders >= 2:
             self._timed(
                 "view phase table",
-                lambda: self._launch(
-                    k.multiple_scattering.compute_view_phase_table,
+                lambda: self._launch_rows(
+                    "multiple_scattering",
+                    "compute_view_phase_table",
                     self.view_phases.shape,
                     [
                         atmosphere,
@@ -224,8 +273,9 @@ class AtmospherePrecomputation:
             a["single_mie"] = self._zeros(scattering_shape)
             self._timed(
                 f"{label}single scattering",
-                lambda: self._launch(
-                    k.single_scattering.compute_single_scattering_table,
+                lambda: self._launch_rows(
+                    "single_scattering",
+                    "compute_single_scattering_table",
                     scattering_shape,
                     [
                         atmosphere,
@@ -246,8 +296,9 @@ class AtmospherePrecomputation:
                 density = self._zeros(scattering_shape)
                 self._timed(
                     f"{label}order {order}/{self.orders}: scattering density",
-                    lambda: self._launch(
-                        k.multiple_scattering.compute_scattering_density_table,
+                    lambda: self._launch_rows(
+                        "multiple_scattering",
+                        "compute_scattering_density_table",
                         scattering_shape,
                         [
                             atmosphere,
@@ -294,8 +345,9 @@ class AtmospherePrecomputation:
                 scattering_after = self._zeros(scattering_shape)
                 self._timed(
                     f"{label}order {order}/{self.orders}: multiple scattering",
-                    lambda: self._launch(
-                        k.multiple_scattering.compute_multiple_scattering_table,
+                    lambda: self._launch_rows(
+                        "multiple_scattering",
+                        "compute_multiple_scattering_table",
                         scattering_shape,
                         [
                             atmosphere,
@@ -358,7 +410,7 @@ class AtmospherePrecomputation:
     @classmethod
     def from_tables(cls, tables: AtmosphereTables, precision: str = "float32") -> "AtmospherePrecomputation":
         """Lookups on tables computed earlier (or loaded from a file); no gradients."""
-        self = cls(tables.parameters, tables.sizes, tables.orders, precision=precision)
+        self = cls(tables.parameters, tables.sizes, tables.orders, precision=precision, workers=1)
         names = {"transmittance": "transmittance", "scattering": "scattering", "single_mie": "single_mie_scattering", "irradiance": "irradiance"}
         for group in self.groups:
             for name, attribute in names.items():

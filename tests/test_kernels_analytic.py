@@ -143,7 +143,7 @@ def test_uniform_incoming_radiance_gives_density_beta_times_radiance(setup):
         inputs=[
             p.atmosphere, p.groups[0].spectral, p.scalars, transmittance, incoming, incoming, incoming, irradiance,
             p.density_cos_thetas, p.density_sin_thetas, p.density_cos_phis, p.density_sin_phis,
-            p.view_phases, 3, density,
+            p.view_phases, 3, density, 0,
         ],
     )
     j = density.numpy()

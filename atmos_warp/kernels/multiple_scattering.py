@@ -54,13 +54,15 @@ def compute_view_phase_table(
     size_nu: int,
     size_mu_s: int,
     phases: wp.array3d(dtype=vec2r),
+    r_offset: int,
 ):
     """(P_R, P_M)(omega . omega_i) d omega_i for every (r, mu) texel row and sphere direction.
 
     The phase factor towards the viewer depends on the texel's mu (and r, through the mu
     mapping) but not on mu_s or nu: computed once here, it serves NU x MU_S texels each.
     """
-    i_r, i_mu, k = wp.tid()
+    i_r_local, i_mu, k = wp.tid()
+    i_r = i_r_local + r_offset  # a worker process may compute only some r rows
     x = scattering_texel_to_r_mu_mu_s_nu(atmosphere, i_r, i_mu, 0, 0, phases.shape[0], phases.shape[1], size_nu, size_mu_s)
     mu = x[1]
     n_phi = cos_phis.shape[0]
@@ -176,13 +178,15 @@ def compute_scattering_density_table(
     phases: wp.array3d(dtype=vec2r),
     order: int,
     density: wp.array4d(dtype=vec3r),
+    r_offset: int,
 ):
     """J_order at every texel, from the radiance of order - 1 (and ground irradiance of order - 2).
 
     The loops live in a function of their own: Warp's adjoint loses what a function computes
     after a dynamic loop from values other than the loop's accumulators (measured).
     """
-    i_r, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r_local, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r = i_r_local + r_offset  # a worker process may compute only some r rows
     x = scattering_texel_to_r_mu_mu_s_nu(
         atmosphere, i_r, i_mu, i_nu, i_mu_s, density.shape[0], density.shape[1], density.shape[2], density.shape[3]
     )
@@ -236,9 +240,11 @@ def compute_multiple_scattering_table(
     scattering_before: wp.array4d(dtype=vec3r),
     delta_multiple: wp.array4d(dtype=vec3r),
     scattering_after: wp.array4d(dtype=vec3r),
+    r_offset: int,
 ):
     """L_n along every texel's ray; also adds L_n / P_R(nu) to the combined scattering table."""
-    i_r, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r_local, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r = i_r_local + r_offset  # a worker process may compute only some r rows
     size_mu = density.shape[1]
     x = scattering_texel_to_r_mu_mu_s_nu(
         atmosphere, i_r, i_mu, i_nu, i_mu_s, density.shape[0], size_mu, density.shape[2], density.shape[3]

@@ -96,8 +96,10 @@ def compute_single_scattering_table(
     intervals: int,
     rayleigh: wp.array4d(dtype=vec3r),
     mie: wp.array4d(dtype=vec3r),
+    r_offset: int,
 ):
-    i_r, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r_local, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r = i_r_local + r_offset  # a worker process may compute only some r rows
     size_mu = rayleigh.shape[1]
     x = scattering_texel_to_r_mu_mu_s_nu(
         atmosphere, i_r, i_mu, i_nu, i_mu_s, rayleigh.shape[0], size_mu, rayleigh.shape[2], rayleigh.shape[3]

@@ -1,0 +1,191 @@
+"""Both cores for the forward precompute: a worker process computing half of the r rows.
+
+Warp's CPU backend runs a kernel on one core, and launches from two Python threads serialize.
+Processes do run in parallel, so for a forward precompute (no tape) every array lives in POSIX
+shared memory, mapped by the main process and one worker process alike (`wp.array(...,
+copy=False)` aliases the mapping). The expensive 4D kernels take an `r_offset`; a split launch
+gives rows [0, R/2) to the main process and [R/2, R) to the worker, which writes its texels
+straight into the shared output. Results are bit-identical to a single-process run (same
+kernels, same inputs, disjoint outputs; tested).
+
+The tape cannot span processes, so gradients always run in one process.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import pickle
+import subprocess
+import sys
+from multiprocessing import resource_tracker, shared_memory
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+_WARP_DTYPES = {"vec2": wp.vec2, "vec3": wp.vec3, "vec4": wp.vec4, "float32": wp.float32, "int32": wp.int32}
+_COMPONENTS = {"vec2": 2, "vec3": 3, "vec4": 4, "float32": 1, "int32": 1}
+_NUMPY_OF = {"vec2": np.float32, "vec3": np.float32, "vec4": np.float32, "float32": np.float32, "int32": np.int32}
+
+
+def _dtype_name(dtype) -> str:
+    if dtype == wp.float32:
+        return "float32"
+    if dtype == wp.int32:
+        return "int32"
+    if getattr(dtype, "_wp_scalar_type_", None) == wp.float32 and getattr(dtype, "_length_", 0) in (2, 3, 4):
+        return f"vec{dtype._length_}"
+    raise TypeError(f"no shared-memory support for Warp dtype {dtype}")
+
+
+class SharedArrays:
+    """Allocates Warp arrays in shared memory and describes them for the worker."""
+
+    def __init__(self) -> None:
+        self._segments: list[shared_memory.SharedMemory] = []
+        self._descriptions: dict[int, tuple] = {}
+        atexit.register(self.release)
+
+    def array(self, values: np.ndarray | None, shape, dtype) -> wp.array:
+        name = _dtype_name(dtype)
+        shape = tuple(int(n) for n in np.atleast_1d(shape))
+        numpy_shape = shape + ((_COMPONENTS[name],) if _COMPONENTS[name] > 1 else ())
+        nbytes = max(int(np.prod(numpy_shape)) * np.dtype(_NUMPY_OF[name]).itemsize, 1)
+        segment = shared_memory.SharedMemory(create=True, size=nbytes)
+        self._segments.append(segment)
+        view = np.ndarray(numpy_shape, dtype=_NUMPY_OF[name], buffer=segment.buf)
+        view[...] = 0 if values is None else np.asarray(values).reshape(numpy_shape)
+        array = wp.array(view, dtype=dtype, device="cpu", copy=False)
+        self._descriptions[id(array)] = ("shared", segment.name, numpy_shape, name)
+        # The array keeps its mapping alive: closing a segment unmaps it under the array's feet.
+        array._atmos_warp_shared_view = view
+        array._atmos_warp_segment = segment
+        return array
+
+    def describe(self, value):
+        """A picklable stand-in for a kernel argument."""
+        if isinstance(value, wp.array):
+            try:
+                return self._descriptions[id(value)]
+            except KeyError:
+                raise ValueError("a split launch got an array outside shared memory") from None
+        if hasattr(value, "bottom_radius"):  # the Atmosphere struct
+            return ("atmosphere", (float(value.bottom_radius), float(value.top_radius), float(value.mu_s_min), float(value.sun_angular_radius)))
+        if isinstance(value, (bool, int, np.integer)):
+            return ("int", int(value))
+        return ("float", float(value))
+
+    def release(self) -> None:
+        """Unlink the segments' names; each mapping lives on as long as its array does."""
+        for segment in self._segments:
+            try:
+                segment.unlink()
+            except FileNotFoundError:
+                pass
+        self._segments.clear()
+
+
+class _PipeConnection:
+    """Pickled messages over a pair of byte streams (a subprocess's stdin and stdout)."""
+
+    def __init__(self, reader, writer) -> None:
+        self._reader, self._writer = reader, writer
+
+    def send(self, message) -> None:
+        pickle.dump(message, self._writer, protocol=pickle.HIGHEST_PROTOCOL)
+        self._writer.flush()
+
+    def recv(self):
+        return pickle.load(self._reader)
+
+
+def _worker_main(connection) -> None:
+    from . import kernel_variants
+
+    kernels = kernel_variants.load("float32")
+    attached: dict[str, tuple[shared_memory.SharedMemory, wp.array]] = {}
+
+    def decode(description):
+        kind, *rest = description
+        if kind == "shared":
+            name, numpy_shape, dtype_name = rest
+            if name not in attached:
+                segment = shared_memory.SharedMemory(name=name)
+                # Python < 3.13 registers attached segments too; the main process owns them.
+                resource_tracker.unregister(segment._name, "shared_memory")
+                view = np.ndarray(numpy_shape, dtype=_NUMPY_OF[dtype_name], buffer=segment.buf)
+                attached[name] = (segment, wp.array(view, dtype=_WARP_DTYPES[dtype_name], device="cpu", copy=False))
+            return attached[name][1]
+        if kind == "atmosphere":
+            atmosphere = kernels.geometry.Atmosphere()
+            (atmosphere.bottom_radius, atmosphere.top_radius, atmosphere.mu_s_min, atmosphere.sun_angular_radius) = rest[0]
+            return atmosphere
+        if kind == "int":
+            return rest[0]
+        return kernels.precision.real(rest[0])
+
+    while True:
+        try:
+            message = connection.recv()
+        except EOFError:
+            break
+        if message is None:
+            break
+        module_name, kernel_name, dim, arguments = message
+        try:
+            kernel = getattr(getattr(kernels, module_name), kernel_name)
+            wp.launch(kernel, dim=dim, inputs=[decode(a) for a in arguments], device="cpu")
+            connection.send(None)
+        except Exception as error:  # report, do not hang the main process
+            connection.send(repr(error))
+
+
+def _serve_on_standard_streams() -> None:
+    """Entry point of the worker subprocess; its stdout carries only the protocol."""
+    protocol_out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # anything printed (Warp's messages) goes to stderr instead
+    _worker_main(_PipeConnection(sys.stdin.buffer, protocol_out))
+
+
+class RowSplitter:
+    """Runs the second half of the r rows of split launches in a worker process."""
+
+    def __init__(self, shared: SharedArrays) -> None:
+        # A plain subprocess (not multiprocessing's spawn, which re-runs the caller's script).
+        self.shared = shared
+        package_parent = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_parent, env.get("PYTHONPATH")]))
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
+        )
+        self._connection = _PipeConnection(self._process.stdout, self._process.stdin)
+
+    def launch(self, kernel, module_name: str, kernel_name: str, dim: tuple[int, ...], inputs: list) -> None:
+        """Launch `kernel` over `dim`, whose first axis (r) is split; inputs end with r_offset."""
+        rows = dim[0]
+        half = rows // 2
+        worker_dim = (rows - half,) + tuple(dim[1:])
+        arguments = [self.shared.describe(value) for value in inputs] + [("int", half)]
+        self._connection.send((module_name, kernel_name, worker_dim, arguments))
+        if half:
+            wp.launch(kernel, dim=(half,) + tuple(dim[1:]), inputs=[*inputs, 0], device="cpu")
+        try:
+            error = self._connection.recv()
+        except EOFError:
+            raise RuntimeError(f"worker process died in {kernel_name} (exit status {self._process.wait()})") from None
+        if error is not None:
+            raise RuntimeError(f"worker process failed in {kernel_name}: {error}")
+
+    def close(self) -> None:
+        if self._process.poll() is None:
+            try:
+                self._connection.send(None)
+                self._process.wait(timeout=10)
+            except (BrokenPipeError, OSError, subprocess.TimeoutExpired):
+                self._process.kill()
+
+
+if __name__ == "__main__":
+    _serve_on_standard_streams()

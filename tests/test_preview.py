@@ -1,0 +1,336 @@
+"""The OpenGL preview (render/preview.py) against expectations computed in numpy.
+
+Every table here is synthetic, built in the test, so the expected pixels are known:
+
+* constant tables give closed forms: a sky pixel is tone_map(S P_R(nu) + M P_M(nu)), a ground
+  pixel albedo / pi (E_sun T (n.s) + E_sky) (the aerial perspective of constant tables is
+  exactly transparent: T(x, p) = T / T = 1 and S - 1 S = 0);
+* smoothly varying tables of odd sizes, with more channels than shown, are compared with
+  `reference_preview_frame`, the numpy port of the shaders that emulates GL_LINEAR texel for
+  texel, which catches any layout, axis order or texture-coordinate mistake.
+
+GL frames are compared within 8-bit tolerance (2 levels; llvmpipe's 8-bit texture filter
+weights and float32 leave ~1), away from the shading's discontinuities (planet limb, top of the
+atmosphere from space, Sun limb), where float32 and float64 may classify a ray differently.
+The GL tests skip, with the reason, only when no offscreen GL context can be created.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from atmos_warp.errors import InputFileError, OptionError
+from atmos_warp.parameters import earth
+from render import preview
+
+REPO = Path(__file__).resolve().parents[1]
+TOLERANCE = 2  # 8-bit levels
+
+
+@pytest.fixture(scope="module")
+def gl():
+    available, info = preview.gl_context_available()
+    if not available:
+        pytest.skip(f"no offscreen OpenGL context can be created here: {info}")
+    return info
+
+
+# --------------------------------------------------------------------------- synthetic tables
+def constant_tables(t=(0.9, 0.7, 0.5), s=(0.02, 0.05, 0.11), m=(0.004, 0.005, 0.006), e=(0.08, 0.12, 0.2)):
+    """Constant tables, Bruneton's axis order, small odd sizes."""
+    def full(shape, value):
+        return np.broadcast_to(np.asarray(value, np.float32), shape + (3,)).copy()
+
+    return {
+        "transmittance": full((9, 17), t),
+        "scattering": full((6, 16, 5, 7), s),
+        "single_mie_scattering": full((6, 16, 5, 7), m),
+        "irradiance": full((5, 11), e),
+    }
+
+
+def varying_tables(n_channels=5):
+    """Smooth, distinct variation along every axis (nonlinear, so interpolation matters), and
+    different values on the ground and sky halves of the mu axis."""
+    def unit(n):
+        return np.linspace(0.0, 1.0, n)
+
+    c = 1.0 + 0.25 * np.arange(n_channels)
+    r_t, mu_t = np.meshgrid(unit(9), unit(17), indexing="ij")
+    optical = (0.2 + 1.5 * (1.0 - mu_t) ** 2) * (1.0 - 0.6 * r_t)
+    transmittance = np.exp(-optical[..., None] * (0.3 * c))
+    r, mu, nu, mu_s = np.meshgrid(unit(6), unit(16), unit(5), unit(7), indexing="ij")
+    ground_half = mu < 0.5
+    shape = (0.3 + 0.5 * r + 0.8 * mu**2 + 0.6 * nu + 2.0 * mu_s**2) * np.where(ground_half, 0.6, 1.0)
+    scattering = 0.02 * shape[..., None] / c
+    mie = 0.004 * (1.0 + 0.5 * r + 0.3 * (1.0 - mu) + 0.2 * nu**2 + 0.4 * mu_s)[..., None] * c / c.max()
+    r_e, mu_s_e = np.meshgrid(unit(5), unit(11), indexing="ij")
+    irradiance = 0.15 * (mu_s_e**1.5 * (1.0 + 0.2 * r_e))[..., None] / c
+    return {
+        "transmittance": transmittance.astype(np.float32),
+        "scattering": scattering.astype(np.float32),
+        "single_mie_scattering": mie.astype(np.float32),
+        "irradiance": irradiance.astype(np.float32),
+        # per-channel values for tables whose channels are not the parameters' wavelengths
+        "solar_irradiance": np.linspace(1.4, 1.9, n_channels),
+        "ground_albedo": np.linspace(0.05, 0.3, n_channels),
+    }
+
+
+# --------------------------------------------------------------------------- closed forms
+def srgb_bytes(radiance, exposure):
+    x = np.clip(1.0 - np.exp(-np.asarray(radiance, dtype=np.float64) * exposure), 0.0, 1.0)
+    encoded = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1.0 / 2.4) - 0.055)
+    return np.rint(encoded * 255.0)
+
+
+def pixel_direction(col, row, width, height, fov_deg, forward, up):
+    """Pinhole, horizontal fov, pixel centres at +0.5 from the top-left (docs/conventions.md)."""
+    forward = np.asarray(forward, float) / np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    f = (width / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    d = f * forward + (col + 0.5 - width / 2.0) * right + (height / 2.0 - row - 0.5) * true_up
+    return d / np.linalg.norm(d)
+
+
+def rayleigh(nu):
+    return 3.0 / (16.0 * math.pi) * (1.0 + nu * nu)
+
+
+def mie(g, nu):
+    return 3.0 / (8.0 * math.pi) * (1.0 - g * g) / (2.0 + g * g) * (1.0 + nu * nu) / (1.0 + g * g - 2.0 * g * nu) ** 1.5
+
+
+# --------------------------------------------------------------------------- tests
+def test_constant_tables_match_closed_form_from_the_ground(gl):
+    params = earth()
+    tables = constant_tables()
+    width, height, fov, exposure = 96, 72, 90.0, 10.0
+    camera = np.array([0.0, 0.0, 1000.0])
+    forward = np.array([1.0, 0.0, -0.1])  # east, a little down: sky above, ground below
+    sun = np.array([0.0, math.sin(math.radians(60)), math.cos(math.radians(60))])  # zenith 60, north
+    image, seconds = preview.render_preview_frame(
+        params, tables, camera_position_m=camera, look_at_m=camera + 1e5 * forward, fov_deg=fov,
+        sun_direction=sun, width=width, height=height, exposure=exposure)
+    assert image.shape == (height, width, 3) and image.dtype == np.uint8
+    assert seconds > 0.0
+
+    s, m = np.array([0.02, 0.05, 0.11]), np.array([0.004, 0.005, 0.006])
+    t, e = np.array([0.9, 0.7, 0.5]), np.array([0.08, 0.12, 0.2])
+    g, albedo, e_sun = params.mie_phase_g, params.array("ground_albedo"), params.array("solar_irradiance_w_m2_nm")
+    R = params.bottom_radius_m
+    centre = np.array([0.0, 0.0, -R])
+    checked = {"sky": 0, "ground": 0}
+    for col, row in [(5, 3), (48, 10), (90, 20), (30, 50), (70, 65), (10, 70)]:
+        v = pixel_direction(col, row, width, height, fov, forward, (0, 0, 1))
+        p = camera - centre
+        b = p @ v
+        disc = R * R - (p @ p - b * b)
+        if disc >= 0 and -b - math.sqrt(disc) > 0:
+            point = p + v * (-b - math.sqrt(disc))
+            n = point / np.linalg.norm(point)
+            radiance = albedo / math.pi * (e_sun * t * max(n @ sun, 0.0) + e)
+            checked["ground"] += 1
+        else:
+            nu = v @ sun
+            radiance = s * rayleigh(nu) + m * mie(g, nu)
+            checked["sky"] += 1
+        expected = srgb_bytes(radiance, exposure)
+        assert np.all(np.abs(image[row, col].astype(int) - expected) <= TOLERANCE), (col, row, image[row, col], expected)
+    assert checked["sky"] >= 2 and checked["ground"] >= 2
+
+
+def test_mu_s_axis_uses_the_exact_mapping(gl):
+    """The mu_s texture coordinate of commit d9954923 (A from the distance to the top at
+    mu_s_min; A = 3.49197 for the Earth defaults, docs/bruneton2017.md section 5), checked on a
+    sky whose scattering is a steep ramp along mu_s only."""
+    params = earth()
+    n_mu_s, k = 32, 0.05
+    ramp = k * np.maximum(np.arange(n_mu_s) - 10.0, 0.0)
+    scattering = np.broadcast_to(ramp[None, None, None, :, None], (2, 4, 2, n_mu_s, 3)).astype(np.float32)
+    tables = constant_tables(t=(1.0, 1.0, 1.0), m=(0.0, 0.0, 0.0)) | {
+        "scattering": scattering.copy(), "single_mie_scattering": np.zeros_like(scattering)}
+    camera, sun = np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])  # the Sun on the horizon: mu_s = 0
+    image, _ = preview.render_preview_frame(
+        params, tables, camera_position_m=camera, look_at_m=(0.0, 0.0, 1e4), up=(0.0, 1.0, 0.0), fov_deg=10.0,
+        sun_direction=sun, width=8, height=8, exposure=30.0)
+    R, Rt = params.bottom_radius_m, params.top_radius_m
+    H = math.sqrt(Rt * Rt - R * R)
+    a = (H - (Rt - R)) / (H - (Rt - R))  # mu_s = 0: the distance to the top is H, so a = 1
+    D = -R * params.mu_s_min + math.sqrt(R * R * (params.mu_s_min**2 - 1.0) + Rt * Rt)
+    A = (D - (Rt - R)) / (H - (Rt - R))
+    assert A == pytest.approx(3.49197, abs=1e-5)
+    x = max(1.0 - a / A, 0.0) / (1.0 + a)
+    v = pixel_direction(4, 4, 8, 8, 10.0, (0, 0, 1), (0, 1, 0))
+    expected = srgb_bytes(rayleigh(v @ sun) * k * max(x * (n_mu_s - 1) - 10.0, 0.0), 30.0)
+    assert np.all(np.abs(image[4, 4].astype(int) - expected) <= TOLERANCE), (image[4, 4], expected)
+    old_a = -2.0 * params.mu_s_min * R / (H - (Rt - R))  # the mapping before d9954923
+    old_x = max(1.0 - a / old_a, 0.0) / (1.0 + a)
+    old = srgb_bytes(rayleigh(v @ sun) * k * max(old_x * (n_mu_s - 1) - 10.0, 0.0), 30.0)
+    assert np.abs(old - expected).max() > 3 * TOLERANCE  # the test can tell the two apart
+
+
+def test_sun_disc_is_drawn_and_attenuated_by_transmittance(gl):
+    params = earth()
+    camera = np.array([0.0, 0.0, 10.0])
+    sun = preview.sun_direction_from_angles(45.0, 30.0)
+    image, _ = preview.render_preview_frame(
+        params, constant_tables(), camera_position_m=camera, look_at_m=camera + 1e5 * sun, fov_deg=5.0,
+        sun_direction=sun, width=64, height=48)
+    # The disc (0.27 deg across 5 deg: ~7 pixels) is far brighter than the sky around it.
+    assert np.all(image[24, 32] == 255)
+    assert np.all(image[2, 2] < 200)
+    # With zero transmittance the Sun disappears (only the sky remains).
+    dark = constant_tables(t=(0.0, 0.0, 0.0))
+    image, _ = preview.render_preview_frame(
+        params, dark, camera_position_m=camera, look_at_m=camera + 1e5 * sun, fov_deg=5.0,
+        sun_direction=sun, width=64, height=48)
+    assert np.abs(image[24, 32].astype(int) - image[2, 2].astype(int)).max() <= TOLERANCE + 1
+
+
+@pytest.mark.parametrize("view", ["ground", "space", "high"])
+def test_varying_tables_match_numpy_reference(gl, view):
+    params = earth()
+    tables = varying_tables()
+    R = params.bottom_radius_m
+    views = {
+        "ground": dict(camera_position_m=(0.0, 0.0, 500.0), look_at_m=(3e4, 8e4, 1.2e4), fov_deg=100.0,
+                       sun_direction=preview.sun_direction_from_angles(70.0, 20.0)),
+        "space": dict(camera_position_m=(0.0, -2.2 * R, -0.3 * R), look_at_m=(0.0, 0.0, -R), fov_deg=60.0,
+                      sun_direction=preview.sun_direction_from_angles(80.0, 200.0)),
+        "high": dict(camera_position_m=(0.0, 0.0, 40e3), look_at_m=(1e6, 0.0, -1e5), fov_deg=70.0,
+                     sun_direction=preview.sun_direction_from_angles(93.0, 90.0)),  # sun just set
+    }[view]
+    kwargs = dict(width=120, height=90, exposure=6.0, rgb_channels=(4, 2, 0), **views)
+    image, _ = preview.render_preview_frame(params, tables, **kwargs)
+    reference = preview.reference_preview_frame(params, tables, **kwargs)
+    assert image.shape == reference.image.shape == (90, 120, 3)
+    assert reference.stable.mean() > 0.8
+    difference = np.abs(image.astype(int) - reference.image.astype(int)).max(axis=-1)
+    worst = np.unravel_index(np.argmax(np.where(reference.stable, difference, -1)), difference.shape)
+    assert difference[reference.stable].max() <= TOLERANCE, (
+        f"pixel (row, col) {worst}: GL {image[worst]} vs numpy {reference.image[worst]}")
+    # The view is not trivially uniform: the expectation has real structure.
+    assert reference.image.std() > 5.0
+
+
+def test_view_from_space_shows_the_planet_disc(gl):
+    params = earth()
+    R = params.bottom_radius_m
+    image, _ = preview.render_preview_frame(
+        params, constant_tables(),
+        camera_position_m=(0.0, -4.0 * R, -R), look_at_m=(0.0, 0.0, -R), fov_deg=40.0,
+        sun_direction=(0.0, -0.6, 0.8), width=80, height=60)
+    assert image.shape == (60, 80, 3)
+    centre, corner = image[30, 40].astype(int), image[0, 0].astype(int)
+    assert np.abs(centre - corner).max() > 30
+    assert np.all(corner == 0)  # empty space, no Sun there
+
+
+def test_frame_has_requested_size_and_renderer_reuse(gl):
+    params = earth()
+    with preview.PreviewRenderer(params, constant_tables(), width=50, height=30) as renderer:
+        view = dict(camera_position_m=(0, 0, 100), look_at_m=(1e4, 0, 0), fov_deg=60, sun_direction=(0, 0, 1))
+        first = renderer.render(**view)
+        assert first.shape == (30, 50, 3) and first.dtype == np.uint8
+        renderer.set_tables(params, constant_tables(s=(0.1, 0.1, 0.1)))
+        second = renderer.render(**view)
+        assert not np.array_equal(first, second)  # new tables were uploaded
+        assert "RENDERER" in renderer.gl_info()
+
+
+def test_frame_rate_is_positive(gl):
+    fps = preview.preview_frame_rate(earth(), constant_tables(), n_frames=2, width=64, height=48)
+    assert fps > 0.0
+
+
+def test_bad_inputs_are_explained():
+    tables = constant_tables()
+    with pytest.raises(InputFileError, match="irradiance"):
+        preview.prepare_tables({k: v for k, v in tables.items() if k != "irradiance"})
+    with pytest.raises(InputFileError, match="5 axes"):
+        preview.prepare_tables(tables | {"scattering": tables["scattering"].reshape(6, 16, 35, 3)})
+    with pytest.raises(OptionError, match="rgb_channels"):
+        preview.prepare_tables(tables, rgb_channels=(0, 1, 3))
+    with pytest.raises(OptionError, match="solar_irradiance"):  # 5 channels, 3 wavelengths, no per-channel values
+        five = {k: v for k, v in varying_tables().items() if k not in ("solar_irradiance", "ground_albedo")}
+        preview.preview_atmosphere(earth(), five)
+    with pytest.raises(OptionError, match="parallel"):
+        preview.look_at_pose((0, 0, 0), (0, 0, 10), up=(0, 0, 1))
+
+
+def test_pixel_directions_follow_the_conventions():
+    directions = preview.pinhole_view_directions((0, 0, 0), (0, 10, 0), (0, 0, 1), 90.0, 4, 2)
+    # Looking north with a 90 deg horizontal fov: the left edge is north-west, top rows look up.
+    assert directions.shape == (2, 4, 3)
+    assert directions[0, 0, 0] < 0 and directions[0, 0, 2] > 0  # top-left: west and up
+    assert directions[1, 3, 0] > 0 and directions[1, 3, 2] < 0  # bottom-right: east and down
+    for col in range(4):
+        np.testing.assert_allclose(directions[:, col],
+                                   [pixel_direction(col, row, 4, 2, 90.0, (0, 1, 0), (0, 0, 1)) for row in range(2)])
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run is not installed (apt package xvfb)")
+def test_viewer_runs_under_xvfb(tmp_path):
+    """The interactive window in a fresh process (no EGL there), scripted: keys and a drag."""
+    params = earth()
+    params.save(tmp_path / "params.json")
+    np.savez(tmp_path / "tables.npz", **constant_tables())
+    script = textwrap.dedent(f"""
+        import json, sys
+        import numpy as np
+        sys.path.insert(0, {str(REPO)!r})
+        from render import preview
+        calls = []
+        def reload_tables(params):
+            calls.append(params.bottom_radius_m)
+            return dict(np.load({str(tmp_path / 'tables.npz')!r}))
+        def script(viewer):
+            import pyglet
+            key, mouse = pyglet.window.key, pyglet.window.mouse
+            for symbol in (key.LEFT, key.LEFT, key.UP, key.PLUS, key.P):
+                viewer.dispatch_event("on_key_press", symbol, 0)
+            viewer.dispatch_event("on_mouse_press", 100, 100, mouse.LEFT, 0)
+            viewer.dispatch_event("on_mouse_drag", 180, 120, 80, 20, mouse.LEFT, 0)
+            viewer.dispatch_event("on_mouse_release", 180, 120, mouse.LEFT, 0)
+        result = preview.run_viewer({str(tmp_path / 'params.json')!r}, reload_tables, width=160, height=120,
+                                    sun_zenith_deg=60.0, sun_azimuth_deg=135.0, close_after_s=2.5,
+                                    screenshot_path={str(tmp_path / 'shot.png')!r}, on_start=script,
+                                    report=lambda message: None)
+        result["calls"] = len(calls)
+        print("RESULT", json.dumps(result))
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
+    completed = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", script],
+                               capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+    lines = [line for line in completed.stdout.splitlines() if line.startswith("RESULT ")]
+    assert completed.returncode == 0 and lines, completed.stderr[-3000:]
+    result = json.loads(lines[-1][len("RESULT "):])
+    assert result["calls"] == 2 and result["reloads"] == 1  # at start, and on p
+    assert result["sun_azimuth_deg"] == pytest.approx(125.0) and result["sun_zenith_deg"] == pytest.approx(58.0)
+    assert result["exposure"] == pytest.approx(12.5)
+    assert result["frames"] >= 1
+    start = np.array([0.0, -0.94, 0.34]) * 2.5 * params.bottom_radius_m + np.array([0.0, 0.0, -params.bottom_radius_m])
+    assert np.linalg.norm(np.array(result["camera_position_m"]) - start) > 1e5  # the drag orbited the camera
+    from PIL import Image
+
+    shot = np.asarray(Image.open(tmp_path / "shot.png"))
+    assert shot.shape == (120, 160, 3) and shot.max() > 50  # the planet is there
+
+
+def test_camera_below_the_ground_is_refused(gl):
+    with preview.PreviewRenderer(earth(), constant_tables(), width=16, height=12) as renderer:
+        with pytest.raises(OptionError, match="below the ground"):
+            renderer.render(camera_position_m=(0, 0, -10), look_at_m=(1e4, 0, 0), fov_deg=60, sun_direction=(0, 0, 1))
