@@ -1,0 +1,139 @@
+"""Every user mistake the CLI can meet: one clear line, exit status 2, no traceback, no partial output."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from atmos_warp.cli import main
+from atmos_warp.parameters import earth
+
+
+def run_cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.err
+
+
+def assert_user_error(code, err, *words):
+    assert code == 2, err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert len(lines) == 1, err
+    for word in words:
+        assert word in lines[0], f"{word!r} not in {lines[0]!r}"
+
+
+@pytest.fixture
+def params_file(tmp_path):
+    path = tmp_path / "params.json"
+    earth().save(path)
+    return path
+
+
+@pytest.fixture
+def queries(tmp_path):
+    path = tmp_path / "q.csv"
+    path.write_text("altitude_m,view_zenith_deg,sun_zenith_deg,azimuth_deg\n0,10,30,0\n0,80,85,90\n")
+    return path
+
+
+def test_missing_parameters_file(capsys, tmp_path):
+    assert_user_error(*run_cli(capsys, "params", "--params", tmp_path / "none.json"), "none.json", "does not exist")
+
+
+def test_parameters_file_that_is_not_json(capsys, tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_text("{ rayleigh: ")
+    assert_user_error(*run_cli(capsys, "params", "--params", path), "bad.json", "not valid JSON")
+
+
+def test_parameters_with_unknown_and_missing_keys(capsys, tmp_path):
+    data = earth().to_dict()
+    data["mie_asymmetry"] = 0.7
+    path = tmp_path / "unknown.json"
+    path.write_text(json.dumps(data))
+    assert_user_error(*run_cli(capsys, "params", "--params", path), "unknown key", "mie_asymmetry")
+    del data["mie_asymmetry"]
+    del data["ozone_width_m"]
+    path.write_text(json.dumps(data))
+    assert_user_error(*run_cli(capsys, "params", "--params", path), "missing key", "ozone_width_m")
+
+
+@pytest.mark.parametrize(
+    "key,value,words",
+    [
+        ("mie_phase_g", 1.5, ["mie_phase_g", "1.5", "(-1, 1)"]),
+        ("rayleigh_scale_height_m", -100, ["rayleigh_scale_height_m", "-100"]),
+        ("top_radius_m", 6_000_000, ["top_radius_m", "bottom_radius_m"]),
+        ("ground_albedo", [0.1, 0.2], ["ground_albedo", "2 values"]),
+    ],
+)
+def test_parameters_out_of_range(capsys, tmp_path, key, value, words):
+    data = earth().to_dict()
+    data[key] = value
+    path = tmp_path / "range.json"
+    path.write_text(json.dumps(data))
+    assert_user_error(*run_cli(capsys, "params", "--params", path), *words)
+
+
+def test_sizes_and_orders_out_of_range(capsys, tmp_path, params_file):
+    out = tmp_path / "t.npz"
+    assert_user_error(*run_cli(capsys, "precompute", "--params", params_file, "--size", "gigantic", "-o", out), "unknown preset", "gigantic")
+    assert_user_error(*run_cli(capsys, "precompute", "--params", params_file, "--size", "small,scattering_mu=31", "-o", out), "scattering_mu", "even")
+    assert_user_error(*run_cli(capsys, "precompute", "--params", params_file, "--orders", "0", "-o", out), "--orders", "[1, 50]")
+    assert not out.exists()
+
+
+def test_samples_csv_problems(capsys, tmp_path, params_file):
+    out = tmp_path / "r.csv"
+    missing_column = tmp_path / "missing.csv"
+    missing_column.write_text("altitude_m,view_zenith_deg,azimuth_deg\n0,10,0\n")
+    assert_user_error(*run_cli(capsys, "radiance", "--params", params_file, "--in", missing_column, "-o", out), "missing column", "sun_zenith_deg")
+    non_numeric = tmp_path / "text.csv"
+    non_numeric.write_text("altitude_m,view_zenith_deg,sun_zenith_deg,azimuth_deg\n0,10,30,0\n0,ten,30,0\n")
+    assert_user_error(*run_cli(capsys, "radiance", "--params", params_file, "--in", non_numeric, "-o", out), "line 3", "view_zenith_deg", "'ten'")
+    no_rows = tmp_path / "empty.csv"
+    no_rows.write_text("altitude_m,view_zenith_deg,sun_zenith_deg,azimuth_deg\n")
+    assert_user_error(*run_cli(capsys, "radiance", "--params", params_file, "--in", no_rows, "-o", out), "no data rows")
+    angle = tmp_path / "angle.csv"
+    angle.write_text("altitude_m,view_zenith_deg,sun_zenith_deg,azimuth_deg\n0,200,30,0\n")
+    assert_user_error(*run_cli(capsys, "radiance", "--params", params_file, "--in", angle, "-o", out), "view_zenith_deg", "200")
+    assert not out.exists()
+
+
+def test_output_folder_not_writable(capsys, tmp_path, params_file, queries):
+    if os.geteuid() == 0:
+        # root writes anywhere; a path under a regular file can never be created.
+        blocker = tmp_path / "file"
+        blocker.write_text("")
+        target = blocker / "out" / "r.csv"
+    else:
+        folder = tmp_path / "readonly"
+        folder.mkdir()
+        folder.chmod(0o500)
+        target = folder / "r.csv"
+    assert_user_error(*run_cli(capsys, "radiance", "--params", params_file, "--size", "tiny", "--no-cache", "--in", queries, "-o", target), "output folder")
+
+
+def test_corrupt_tables_file(capsys, tmp_path, params_file, queries):
+    tables = tmp_path / "tables.npz"
+    tables.write_bytes(b"PK\x03\x04 not really a zip")
+    assert_user_error(*run_cli(capsys, "radiance", "--params", params_file, "--tables", tables, "--in", queries, "-o", tmp_path / "r.csv"), "tables.npz", "corrupt")
+
+
+def test_radiance_end_to_end_and_console_script(tmp_path, params_file, queries):
+    """The installed command, as a user runs it; and an error without traceback from it."""
+    out = tmp_path / "r.csv"
+    command = [sys.executable, "-m", "atmos_warp.cli", "radiance", "--params", str(params_file), "--size", "tiny", "--no-cache", "--in", str(queries), "-o", str(out)]
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[4:] == ["L_680", "L_550", "L_440", "T_680", "T_550", "T_440"]
+    values = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert np.all(values[:, 4:7] > 0) and np.all((values[:, 7:] > 0) & (values[:, 7:] < 1))
+    bad = subprocess.run(command[:-4] + ["--in", str(tmp_path / "nope.csv"), "-o", str(out)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "nope.csv" in bad.stderr
