@@ -8,7 +8,6 @@ subclasses; they are printed on one line and exit with status 2, without a trace
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -130,7 +129,7 @@ def command_radiance(args: argparse.Namespace) -> None:
                 f"{args.input} line {bad[0] + 2}, column {name}: {queries[name][bad[0]]!r} is out of range [{low:g}, {high:g}]"
             )
     ensure_writable_folder(args.output)
-    tables = _tables_for(parameters, args)
+    tables = tables_for(parameters, args.tables, args.size, args.orders, args.no_cache, args.quiet)
     radiance, transmittance = TableLookup(tables).sky_radiance(
         np.maximum(queries["altitude_m"], 0.0),
         np.radians(queries["view_zenith_deg"]),
@@ -146,21 +145,23 @@ def command_radiance(args: argparse.Namespace) -> None:
     print(f"{len(radiance)} radiances written to {args.output}", file=sys.stderr)
 
 
-def _tables_for(parameters: AtmosphereParameters, args: argparse.Namespace):
-    """Tables from --tables if given (checked against the parameters), else the cache or a precompute."""
+def tables_for(parameters: AtmosphereParameters, tables_path, sizes, orders: int, no_cache: bool, quiet: bool):
+    """Tables from `tables_path` if given (checked against the parameters), else the cache or a precompute."""
     from .cache import cached_tables
     from .tables import AtmosphereTables
 
-    if getattr(args, "tables", None):
-        tables = AtmosphereTables.load(args.tables)
+    if tables_path:
+        tables = AtmosphereTables.load(tables_path)
         if tables.parameters != parameters:
-            raise OptionError(f"--tables {args.tables} were computed for other parameters than --params; recompute them")
+            raise OptionError(f"--tables {tables_path} were computed for other parameters than --params; recompute them")
+        if tables.orders != orders:
+            raise OptionError(f"--tables {tables_path} have {tables.orders} scattering orders, {orders} were asked for")
         return tables
-    if getattr(args, "no_cache", False):
+    if no_cache:
         from .precompute import precompute_tables
 
-        return precompute_tables(parameters, args.size, args.orders, progress=progress_printer(args.quiet))
-    return cached_tables(parameters, args.size, args.orders, progress=progress_printer(args.quiet))
+        return precompute_tables(parameters, sizes, orders, progress=progress_printer(quiet))
+    return cached_tables(parameters, sizes, orders, progress=progress_printer(quiet))
 
 
 # ------------------------------------------------------------------------------ parser

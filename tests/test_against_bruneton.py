@@ -77,14 +77,24 @@ def test_single_scattering_matches_bruneton_direct_integration(precomputation, s
 
 
 @pytest.mark.slow
-def test_tables_at_bruneton_size_match_his_texture_values(shared_data):
-    """Full precompute at Bruneton's size: our 4D lookups vs his, within 1% (values > 1e-4)."""
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_tables_at_bruneton_size_match_his_texture_values(shared_data, precision):
+    """Full precompute at Bruneton's size: our 4D lookups vs his, within 1% (values > 1e-4).
+
+    Measured: float64 agrees to 3e-10 everywhere; float32 to 1e-4 except id 13, the grazing ray
+    whose transmittance ratio loses float32 digits (1.4e-2, see the single-scattering test).
+    """
     rows = read_rows(shared_data / "peer/bruneton2017/single_scattering_direct.csv")
-    tables = AtmospherePrecomputation(earth(), "bruneton", orders=1).run()
+    tables = AtmospherePrecomputation(earth(), "bruneton", orders=1, precision=precision).run()
     args = [column(rows, name) for name in ("r_m", "mu", "mu_s", "nu", "ray_intersects_ground")]
     rayleigh, mie = tables.scattering_tables_at_points(*args)
+    tolerance = np.full(len(rows), 1e-2 if precision == "float32" else 1e-6)
+    if precision == "float32":
+        tolerance[column(rows, "id") == 13] = 2e-2
     for ours, name in ((rayleigh, "rayleigh_texture"), (mie, "mie_texture")):
         expected = columns(rows, name)
         large = expected > 1e-4
         relative = np.abs(ours - expected) / np.where(large, expected, 1.0)
-        assert relative[large].max() < 1e-2, f"{name}: max relative {relative[large].max():.2e}"
+        assert np.all(relative[large] < np.broadcast_to(tolerance[:, None], relative.shape)[large]), (
+            f"{name}: max relative {relative[large].max():.2e}"
+        )

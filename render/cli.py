@@ -1,0 +1,205 @@
+"""`atmos-warp render` and `atmos-warp preview`: pictures of an atmosphere from the command line.
+
+Heavy imports (Warp kernels, OpenGL) happen inside the handlers, so the parser stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from atmos_warp.errors import OptionError
+
+#: Where each named view puts the camera (altitude or distance from the planet centre), where it
+#: looks, and the sun's default zenith angle.
+@dataclass(frozen=True)
+class ViewPreset:
+    camera: str
+    fov_deg: float
+    altitude_m: float | None  # camera above the ground point under it
+    distance_from_centre_in_radii: float | None  # or far out, looking at the planet centre
+    pitch_deg: float
+    yaw_from_sun_deg: float  # camera yaw = sun azimuth + this
+    sun_zenith_deg: float
+    ground: str = "albedo"
+
+
+VIEWS = {
+    "ground": ViewPreset("pinhole", 90.0, 2.0, None, 25.0, 180.0, 45.0),
+    "sunset": ViewPreset("pinhole", 90.0, 2.0, None, 8.0, 0.0, 88.0, ground="water"),
+    "sky": ViewPreset("fisheye-equidistant", 180.0, 2.0, None, 90.0, 0.0, 40.0),
+    "panorama": ViewPreset("equirect", 360.0, 2.0, None, 0.0, 0.0, 80.0, ground="water"),
+    "orbit": ViewPreset("pinhole", 70.0, 400_000.0, None, -15.0, 90.0, 88.0, ground="water"),
+    "space": ViewPreset("pinhole", 50.0, None, 4.0, -90.0, 0.0, 90.0, ground="water"),
+}
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise OptionError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 1024x512") from None
+    if not (1 <= width <= 16384 and 1 <= height <= 16384):
+        raise OptionError(f"--size {text!r}: width and height must be in [1, 16384]")
+    return width, height
+
+
+def sun_from_options(args: argparse.Namespace, default_zenith_deg: float) -> tuple[float, float]:
+    """(zenith, compass azimuth) in degrees from --sun-zenith/--sun-azimuth or --time/--lat/--lon."""
+    if args.time is not None:
+        if args.sun_zenith is not None or args.sun_azimuth is not None:
+            raise OptionError("give either --sun-zenith/--sun-azimuth or --time/--lat/--lon, not both")
+        if args.lat is None or args.lon is None:
+            raise OptionError("--time needs --lat and --lon")
+        from fit.sun_position import sun_zenith_azimuth_deg
+
+        return sun_zenith_azimuth_deg(args.time, args.lat, args.lon)
+    zenith = default_zenith_deg if args.sun_zenith is None else args.sun_zenith
+    azimuth = 180.0 if args.sun_azimuth is None else args.sun_azimuth
+    if not 0.0 <= zenith <= 180.0:
+        raise OptionError(f"--sun-zenith {zenith!r} is out of range [0, 180] degrees")
+    if not math.isfinite(azimuth):
+        raise OptionError(f"--sun-azimuth {azimuth!r} is not a finite number of degrees")
+    return zenith, azimuth
+
+
+def command_render(args: argparse.Namespace) -> None:
+    from atmos_warp.atomic_io import ensure_writable_folder
+    from atmos_warp.cli import load_parameters, tables_for
+
+    from .cameras import Camera
+    from .image import render_image, write_render
+
+    if args.output.suffix.lower() != ".exr":
+        raise OptionError(f"-o {args.output}: the output is an OpenEXR file and must end in .exr (a PNG is written beside it)")
+    view = VIEWS[args.view]
+    width, height = parse_image_size(args.size) if args.size else ((1024, 512) if view.camera == "equirect" else (960, 540))
+    sun_zenith_deg, sun_azimuth_deg = sun_from_options(args, view.sun_zenith_deg)
+    camera_model = {"fisheye": "fisheye-equidistant"}.get(args.camera, args.camera) or view.camera
+    fov = args.fov if args.fov is not None else (view.fov_deg if camera_model != "equirect" else None)
+    yaw = args.yaw if args.yaw is not None else sun_azimuth_deg + view.yaw_from_sun_deg
+    pitch = args.pitch if args.pitch is not None else (0.0 if camera_model == "equirect" else view.pitch_deg)
+    camera = Camera(camera_model, width, height, fov_deg=fov, yaw_deg=yaw % 360.0, pitch_deg=pitch, roll_deg=args.roll)
+    parameters = load_parameters(args)
+    ensure_writable_folder(args.output)
+    orders = 1 if args.single_scattering else args.orders
+    tables = tables_for(parameters, args.tables, args.size_tables, orders, args.no_cache, args.quiet)
+    position = None
+    altitude = args.altitude_m if args.altitude_m is not None else view.altitude_m
+    if altitude is None:
+        distance = view.distance_from_centre_in_radii * parameters.bottom_radius_m
+        position = np.array([0.0, 0.0, distance - parameters.bottom_radius_m])
+        altitude = 0.0
+    elif altitude < 0:
+        raise OptionError(f"--altitude-m {altitude!r} is below the ground; valid range is [0, 1e9]")
+    result = render_image(
+        tables,
+        camera,
+        sun_zenith_rad=math.radians(sun_zenith_deg),
+        sun_azimuth_rad=math.radians(sun_azimuth_deg),
+        camera_altitude_m=altitude,
+        camera_position_m=position,
+        ground=args.ground or view.ground,
+    )
+    png, exposure = write_render(args.output, result, args.exposure)
+    print(f"rendered {args.output} and {png} (exposure {exposure:.4g})", file=sys.stderr)
+
+
+def preview_tables(tables) -> dict[str, np.ndarray]:
+    return {name: getattr(tables, name) for name in ("transmittance", "scattering", "single_mie_scattering", "irradiance")}
+
+
+def command_preview(args: argparse.Namespace) -> None:
+    from atmos_warp.cli import load_parameters, tables_for
+
+    parameters = load_parameters(args)
+    tables = tables_for(parameters, args.tables, args.size_tables, args.orders, args.no_cache, args.quiet)
+    if args.offscreen:
+        if args.output is None or args.output.suffix.lower() != ".png":
+            raise OptionError("--offscreen needs -o FRAME.png")
+        from atmos_warp.atomic_io import ensure_writable_folder
+
+        ensure_writable_folder(args.output)
+        from .image_io import write_png
+        from .preview import render_preview_frame
+
+        width, height = parse_image_size(args.frame_size)
+        sun_zenith = math.radians(args.sun_zenith)
+        sun = np.array([math.sin(sun_zenith), 0.0, math.cos(sun_zenith)])
+        radius = parameters.bottom_radius_m
+        frame, seconds = render_preview_frame(
+            parameters,
+            preview_tables(tables),
+            camera_position_m=np.array([0.0, -2.5 * radius, 0.5 * radius]),
+            look_at_m=np.array([0.0, 0.0, -radius]),
+            fov_deg=45.0,
+            sun_direction=sun,
+            width=width,
+            height=height,
+        )
+        write_png(args.output, frame)
+        print(f"preview frame written to {args.output} ({1 / seconds:.1f} frames per second offscreen)", file=sys.stderr)
+        return
+    import os
+
+    if not os.environ.get("DISPLAY"):
+        raise OptionError("no display for the preview window: run it under a desktop or `xvfb-run`, or use --offscreen -o frame.png")
+    from atmos_warp.cache import cached_tables
+
+    from .preview import run_viewer
+
+    report = run_viewer(
+        args.params if args.params else None,
+        lambda new_parameters: preview_tables(cached_tables(new_parameters, args.size_tables, args.orders)),
+        tables=preview_tables(tables),
+        sun_zenith_deg=args.sun_zenith,
+    )
+    print(f"preview closed: {report.get('fps', float('nan')):.1f} frames per second", file=sys.stderr)
+
+
+def add_subcommands(commands) -> None:
+    from atmos_warp.cli import add_parameters_options, add_wavelengths_option
+
+    p = commands.add_parser("render", help="render an HDR image (EXR + PNG) of the sky or the planet")
+    add_parameters_options(p)
+    add_wavelengths_option(p)
+    p.add_argument("--tables", type=Path, help="precomputed tables (.npz); default: the cache, or a precompute")
+    p.add_argument("--table-size", dest="size_tables", default="bruneton", help="table sizes when precomputing (default bruneton)")
+    p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the table cache")
+    p.add_argument("--view", choices=sorted(VIEWS), default="ground", help="where the camera is and looks (default ground)")
+    p.add_argument("--camera", choices=("pinhole", "fisheye-equidistant", "fisheye-equisolid", "fisheye", "equirect"))
+    p.add_argument("--fov", type=float, help="field of view in degrees (pinhole: horizontal; fisheye: across the image)")
+    p.add_argument("--yaw", type=float, help="camera heading, degrees clockwise from north (default: from the view and the sun)")
+    p.add_argument("--pitch", type=float, help="camera elevation in degrees")
+    p.add_argument("--roll", type=float, default=0.0, help="camera roll in degrees")
+    p.add_argument("--altitude-m", type=float, help="camera altitude above the ground in m")
+    p.add_argument("--sun-zenith", type=float, help="sun zenith angle in degrees")
+    p.add_argument("--sun-azimuth", type=float, help="sun compass azimuth in degrees (default 180, south)")
+    p.add_argument("--time", help="ISO 8601 time with UTC offset, e.g. 2013-09-24T13:10:00-04:00 (with --lat, --lon)")
+    p.add_argument("--lat", type=float, help="latitude in degrees")
+    p.add_argument("--lon", type=float, help="longitude in degrees (east positive)")
+    p.add_argument("--ground", choices=("albedo", "water"), help="ground model (default: from the view)")
+    p.add_argument("--size", help="image size WIDTHxHEIGHT (default 960x540, panoramas 1024x512)")
+    p.add_argument("--exposure", type=float, help="exposure of the PNG preview (default: automatic, stated in the header)")
+    p.add_argument("--single-scattering", action="store_true", help="single scattering only (tables with 1 order)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output .exr (PNG beside it)")
+    p.set_defaults(handler=command_render)
+
+    p = commands.add_parser("preview", help="realtime pyrender preview (window, or --offscreen to a PNG)")
+    add_parameters_options(p)
+    add_wavelengths_option(p)
+    p.add_argument("--tables", type=Path, help="precomputed tables (.npz)")
+    p.add_argument("--table-size", dest="size_tables", default="bruneton", help="table sizes (default bruneton)")
+    p.add_argument("--orders", type=int, default=4)
+    p.add_argument("--no-cache", action="store_true")
+    p.add_argument("--sun-zenith", type=float, default=80.0, help="sun zenith angle in degrees (default 80)")
+    p.add_argument("--offscreen", action="store_true", help="render one frame without a window (EGL)")
+    p.add_argument("--frame-size", default="800x600", help="offscreen frame size WIDTHxHEIGHT")
+    p.add_argument("-o", "--output", type=Path, help="with --offscreen: the PNG")
+    p.set_defaults(handler=command_preview)
