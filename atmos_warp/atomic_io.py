@@ -40,6 +40,10 @@ def atomic_output(path: str | os.PathLike, suffix: str | None = None):
     os.close(descriptor)
     try:
         yield Path(temporary)
+        # mkstemp makes the file private (0600); give the output ordinary permissions.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
         os.replace(temporary, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -1,0 +1,75 @@
+"""A sunset: the whole sky as an equirect panorama, and the sun setting over the sea.
+
+    .venv/bin/python examples/sunset_panorama.py [--size bruneton|small] [--out examples/images] [--exr]
+
+The sun 88 deg from the zenith (2 deg above the horizon) in the west. What to look for: the
+orange-red horizon under the sun (its light crosses ~40 air masses; the blue is scattered out of
+the beam on the way), the pale yellow glow around it, a zenith still blue but darker, the pink
+to purple band low in the east (sunlight reddened by the long path, scattered back towards us),
+and over the sea the sky mirrored through Fresnel's law, brightest at grazing angles, with the
+sun's glitter path (a rough sea: Beckmann slopes of rms 0.1) stretching from the horizon.
+Writes sunset_panorama.png and sunset_over_sea.png to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPOSITORY))
+os.environ.setdefault("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache"))
+
+from atmos_warp.cache import cached_tables  # noqa: E402
+from atmos_warp.parameters import earth  # noqa: E402
+from render.cameras import Camera  # noqa: E402
+from render.image import render_image, write_render  # noqa: E402
+from render.image_io import auto_exposure  # noqa: E402
+
+SUN_ZENITH_DEG = 88.0
+SUN_AZIMUTH_DEG = 270.0
+
+
+def save(result, out: Path, name: str, keep_exr: bool, exposure: float | None = None) -> Path:
+    """The PNG preview in `out` (and the EXR beside it with keep_exr); returns the PNG's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    if keep_exr:
+        png, exposure = write_render(out / f"{name}.exr", result, exposure)
+    else:
+        with tempfile.TemporaryDirectory() as temporary:
+            written, exposure = write_render(Path(temporary) / f"{name}.exr", result, exposure)
+            png = Path(shutil.move(str(written), out / f"{name}.png"))
+    print(f"{png}  (exposure {exposure:.4g}, {result.rgb.shape[1]}x{result.rgb.shape[0]})")
+    return png
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--size", default="bruneton", help="table sizes: bruneton (default) or small")
+    parser.add_argument("--out", type=Path, default=REPOSITORY / "examples" / "images")
+    parser.add_argument("--exr", action="store_true", help="keep the EXR files beside the PNGs")
+    args = parser.parse_args()
+    tables = cached_tables(earth(), args.size, 4)
+    sun = dict(sun_zenith_rad=math.radians(SUN_ZENITH_DEG), sun_azimuth_rad=math.radians(SUN_AZIMUTH_DEG))
+
+    # The full sphere, north at the left and right edges, the sun (west) at three quarters of
+    # the width; the upper half of the picture is the sky, the lower half the ground.
+    panorama = render_image(tables, Camera("equirect", 400, 200), camera_altitude_m=10.0, **sun)
+    save(panorama, args.out, "sunset_panorama", args.exr)
+
+    # Facing the sun from a beach, 5 m above a calm sea.
+    # The glint outshines the sky; the exposure is set on the sky above the horizon (the upper
+    # half of the frame), so that the glitter path clips, as in a photograph.
+    sea = Camera("pinhole", 400, 225, 60.0, yaw_deg=SUN_AZIMUTH_DEG, pitch_deg=3.0)
+    result = render_image(tables, sea, camera_altitude_m=5.0, ground="water", **sun)
+    sky_exposure = auto_exposure(result.rgb[: sea.height // 2], percentile=99.9)
+    save(result, args.out, "sunset_over_sea", args.exr, exposure=sky_exposure)
+
+
+if __name__ == "__main__":
+    main()

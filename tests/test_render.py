@@ -1,0 +1,308 @@
+"""The image renderer (render/image.py) against the table lookups it is built from, and its physics.
+
+The renderer must add no error of its own: a sky pixel is exactly TableLookup.sky_radiance for
+its direction, and a ground pixel the textbook sum albedo / pi (E_sun + E_sky) T + S(x -> p)
+assembled from TableLookup's own lookups. Then sanity checks that a real sky must pass (blue
+noon zenith, red sunset horizon, the bright aureole around the sun, a glowing limb and a dark
+night side seen from space, a sea that mirrors the sky and the sun) and the EXR/PNG output.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from atmos_warp.errors import OptionError
+from atmos_warp.lookups import TableLookup
+from atmos_warp.parameters import earth
+from atmos_warp.precompute import precompute_tables
+from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS
+from render.cameras import Camera, zenith_azimuth_from_direction
+from render.image import render_image, render_single_vs_multiple, write_render
+from render.image_io import metadata_from_header, read_image
+
+R = 6_360_000.0
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return precompute_tables(earth(), "small", 4)
+
+
+@pytest.fixture(scope="module")
+def lookup(tables):
+    return TableLookup(tables)
+
+
+def luminance(rgb):
+    return np.asarray(rgb, dtype=np.float64) @ LINEAR_SRGB_LUMINANCE_WEIGHTS
+
+
+# ----------------------------------------------------------------------------- (1) the sky adds no error
+@pytest.mark.parametrize("altitude_m", [0.0, 2000.0])
+def test_sky_pixels_equal_the_table_lookup_for_their_directions(tables, lookup, altitude_m):
+    camera = Camera("fisheye-equisolid", 96, 96, 180.0, yaw_deg=30.0, pitch_deg=90.0)
+    sun_zenith, sun_azimuth = math.radians(55.0), math.radians(130.0)
+    result = render_image(
+        tables, camera, camera_altitude_m=altitude_m, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, include_sun_disc=False
+    )
+    directions, valid = camera.pixel_directions()
+    zenith, azimuth = zenith_azimuth_from_direction(directions)
+    sky = valid & (zenith < math.radians(89.0))
+    assert sky.sum() > 5000
+    expected, _ = lookup.sky_radiance(altitude_m, zenith[sky], sun_zenith, azimuth[sky] - sun_azimuth)
+    relative = np.abs(result.radiance[sky] - expected) / np.abs(expected)
+    assert relative.max() < 1e-5
+    assert result.radiance.shape == (96, 96, 3) and result.radiance.dtype == np.float32
+    assert np.all(result.radiance[~valid] == 0.0)
+
+
+def test_more_wavelengths_than_three_render_in_groups_with_the_padding_dropped():
+    # 4 wavelengths: two groups of three, the second padded with copies of its last wavelength.
+    tables = precompute_tables(earth((440.0, 500.0, 550.0, 680.0)), "tiny", 2)
+    camera = Camera("fisheye-equidistant", 24, 24, 170.0, pitch_deg=90.0)
+    sun_zenith, sun_azimuth = math.radians(40.0), math.radians(10.0)
+    result = render_image(tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, include_sun_disc=False)
+    assert result.radiance.shape == (24, 24, 4) and result.rgb.shape == (24, 24, 3)
+    directions, valid = camera.pixel_directions()
+    zenith, azimuth = zenith_azimuth_from_direction(directions)
+    expected, _ = TableLookup(tables).sky_radiance(0.0, zenith[valid], sun_zenith, azimuth[valid] - sun_azimuth)
+    np.testing.assert_allclose(result.radiance[valid], expected, rtol=1e-5)
+
+
+def test_rgb_is_the_spectral_radiance_through_the_srgb_matrix(tables):
+    from atmos_warp.spectrum import spectral_radiance_to_linear_srgb_matrix
+
+    result = render_image(tables, Camera("equirect", 32, 16), sun_zenith_rad=0.7, sun_azimuth_rad=0.0)
+    matrix = spectral_radiance_to_linear_srgb_matrix(tables.parameters.wavelengths_nm)
+    np.testing.assert_allclose(result.rgb, result.radiance.astype(np.float64) @ matrix.T, rtol=1e-5, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- (2) the ground
+def ground_irradiance(lookup, sun_zenith_at_ground):
+    sun, sky = lookup.sun_and_sky_irradiance(0.0, sun_zenith_at_ground)
+    return sun + sky
+
+
+def test_ground_one_metre_below_the_camera_is_albedo_over_pi_times_sun_and_sky(tables, lookup):
+    camera = Camera("pinhole", 9, 9, 20.0, pitch_deg=-90.0)
+    sun_zenith = math.radians(40.0)
+    result = render_image(tables, camera, camera_altitude_m=1.0, sun_zenith_rad=sun_zenith, sun_azimuth_rad=1.0)
+    albedo = np.asarray(tables.parameters.ground_albedo)
+    expected = albedo / math.pi * ground_irradiance(lookup, sun_zenith)[0]
+    # 1 m of air has a transmittance of 1 - 3e-5, but the tables' aerial perspective S(x) at 1 m
+    # is not ~0: the r axis is interpolated between its texels at 0 and 1.2 km (small tables;
+    # 100 m at Bruneton's size) and brings in 3 % of the light scattered over a 1.2 km path,
+    # 0.5 % of the ground's light (0.1 % at Bruneton's size). That is the table, not the
+    # renderer: what is left once the lookup's own S(x) is taken off is the ground term.
+    in_scattered, _ = lookup.sky_radiance(1.0, math.pi, sun_zenith, 0.0)
+    assert np.all(in_scattered[0] < 0.01 * expected)
+    np.testing.assert_allclose(result.radiance[4, 4] - in_scattered[0], expected, rtol=1e-3)
+    np.testing.assert_allclose(result.radiance.reshape(-1, 3) - in_scattered[0], np.broadcast_to(expected, (81, 3)), rtol=1e-3)
+
+
+def test_ground_from_one_kilometre_is_the_ground_light_through_the_path_plus_aerial_perspective(tables, lookup):
+    camera = Camera("pinhole", 24, 24, 60.0, yaw_deg=10.0, pitch_deg=-60.0)
+    altitude, sun_zenith, sun_azimuth = 1000.0, math.radians(35.0), math.radians(200.0)
+    result = render_image(tables, camera, camera_altitude_m=altitude, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth)
+    directions, _ = camera.pixel_directions()
+    v = directions.reshape(-1, 3)
+    # The ground point of each pixel, in float64, from the planet centre.
+    x = np.array([0.0, 0.0, R + altitude])
+    r_mu = v @ x
+    d = -r_mu - np.sqrt(r_mu**2 - (R + altitude - R) * (R + altitude + R))
+    p = x + d[:, None] * v
+    r_p = np.linalg.norm(p, axis=1)
+    s = np.array([math.sin(sun_azimuth) * math.sin(sun_zenith), math.cos(sun_azimuth) * math.sin(sun_zenith), math.cos(sun_zenith)])
+    sun_zenith_at_p = np.arccos(np.clip(p @ s / r_p, -1, 1))
+    mu = v[:, 2]
+    mu_p = np.einsum("ij,ij->i", p, v) / r_p
+    # T(x, p) along the opposite ray, which reaches the top: T(p, -v) / T(x, -v).
+    path = lookup.transmittance(r_p, -mu_p) / lookup.transmittance(np.full_like(mu, R + altitude), -mu)
+    ground = np.asarray(tables.parameters.ground_albedo) / math.pi * ground_irradiance(lookup, sun_zenith_at_p)
+    # S(p) of a ray from the ground into the ground is a zero-length path: S(x -> p) = S(x).
+    zenith, azimuth = zenith_azimuth_from_direction(v)
+    in_scattered, _ = lookup.sky_radiance(altitude, zenith, sun_zenith, azimuth - sun_azimuth)
+    expected = ground * path + in_scattered
+    relative = np.abs(result.radiance.reshape(-1, 3) - expected) / expected
+    assert relative.max() < 1e-4
+    # The aerial perspective matters at 1 km: a test that ignored it would fail.
+    assert np.max(in_scattered / expected) > 0.05
+
+
+# ----------------------------------------------------------------------------- (3) physics sanity
+def panorama(tables, sun_zenith_deg, **options):
+    """A 1-degree equirect panorama with the sun at azimuth 180.5 deg (column 180 exactly)."""
+    camera = Camera("equirect", 360, 180)
+    result = render_image(
+        tables, camera, sun_zenith_rad=math.radians(sun_zenith_deg), sun_azimuth_rad=math.radians(180.5), include_sun_disc=False, **options
+    )
+    return result.rgb  # row k: zenith k + 0.5 deg; column c: azimuth c + 0.5 deg
+
+
+def test_noon_zenith_is_blue(tables):
+    rgb = panorama(tables, 20.0)
+    red, green, blue = rgb[0].mean(axis=0)
+    assert blue > green > red > 0
+
+
+def test_sunset_horizon_towards_the_sun_is_redder_than_the_zenith(tables):
+    rgb = panorama(tables, 88.0)
+    horizon = rgb[89, 180]  # zenith 89.5 deg, the sun's azimuth
+    zenith = rgb[0].mean(axis=0)
+    assert horizon[0] / horizon[2] > 1.5 * (zenith[0] / zenith[2])
+    assert horizon[0] > horizon[2]  # orange, not just less blue
+
+
+def sky_luminance(tables, sun_zenith_deg, sun_azimuth_deg, view_zenith_deg, view_azimuth_deg):
+    """The luminance seen in one direction: a 1-pixel pinhole camera, whose pixel centre is its axis."""
+    camera = Camera("pinhole", 1, 1, 1.0, yaw_deg=view_azimuth_deg, pitch_deg=90.0 - view_zenith_deg)
+    result = render_image(
+        tables, camera, sun_zenith_rad=math.radians(sun_zenith_deg), sun_azimuth_rad=math.radians(sun_azimuth_deg), include_sun_disc=False
+    )
+    return float(luminance(result.rgb[0, 0]))
+
+
+@pytest.mark.parametrize("sun_elevation_deg", [5.0, 10.0, 20.0])
+def test_sky_twenty_degrees_from_the_sun_outshines_the_sky_twenty_degrees_up_opposite_it(tables, sun_elevation_deg):
+    # The near point is on the sun's almucantar (cos 20 = sin^2 e + cos^2 e cos(dazimuth)), so
+    # the comparison with the opposite point at 20 deg elevation is of the phase functions
+    # (the aureole), not of the path length through the air.
+    e = math.radians(sun_elevation_deg)
+    azimuth_offset = math.degrees(math.acos((math.cos(math.radians(20.0)) - math.sin(e) ** 2) / math.cos(e) ** 2))
+    sun_zenith = 90.0 - sun_elevation_deg
+    near_sun = sky_luminance(tables, sun_zenith, 0.0, sun_zenith, azimuth_offset)
+    opposite = sky_luminance(tables, sun_zenith, 0.0, 70.0, 180.0)
+    assert near_sun > 1.2 * opposite
+
+
+def space_view(tables, size=256):
+    """From 20,000 km above the terminator, looking at the planet centre; the sun in the east."""
+    camera = Camera("pinhole", size, size, 45.0, pitch_deg=-90.0)
+    position = (0.0, 0.0, 20_000e3 - R)
+    sun_zenith, sun_azimuth = math.radians(90.0), math.radians(90.0)
+    result = render_image(tables, camera, camera_position_m=position, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth)
+    directions, _ = camera.pixel_directions()
+    x = np.array([0.0, 0.0, 20_000e3])
+    closest_approach = np.sqrt(np.maximum(x @ x - (directions @ x) ** 2, 0.0))
+    return result, directions, closest_approach
+
+
+def test_from_space_the_limb_glows_and_the_night_side_is_dark(tables):
+    result, directions, closest = space_view(tables)
+    y = luminance(result.rgb)
+    east = directions[..., 0]  # image right = east = towards the sun
+    limb = (closest > R + 2e3) & (closest < R + 25e3) & (east > 0.05)
+    assert limb.sum() >= 10
+    assert np.all(y[limb] > 0.0)
+    empty_space = closest > 6_500e3
+    assert np.all(y[empty_space] == 0.0)
+    ground = closest < R - 50e3
+    # Where the ground is: the sun direction is east, so a point's mu_s is its x / R.
+    x = np.array([0.0, 0.0, 20_000e3])
+    r_mu = directions @ x
+    d = -r_mu - np.sqrt(np.maximum(r_mu**2 - (x @ x - R * R), 0.0))
+    points_east = (x[None, None, :] + d[..., None] * directions)[..., 0] / R
+    day = ground & (points_east > 0.3)
+    night = ground & (points_east < -0.3)
+    assert day.sum() > 1000 and night.sum() > 1000
+    assert y[night].mean() < 1e-3 * y[day].mean()
+    # The day side of the limb glows blue.
+    glow = result.rgb[limb].mean(axis=0)
+    assert glow[2] > glow[0]
+
+
+def test_a_sea_mirrors_the_zenith_sky_with_the_fresnel_reflectance_at_normal_incidence(tables, lookup):
+    camera = Camera("pinhole", 5, 5, 2.0, pitch_deg=-90.0)
+    sun_zenith = math.radians(60.0)
+    result = render_image(tables, camera, camera_altitude_m=1.0, sun_zenith_rad=sun_zenith, sun_azimuth_rad=0.0, ground="water")
+    zenith_sky, _ = lookup.sky_radiance(0.0, 0.0, sun_zenith, 0.0)
+    f0 = ((1.33 - 1.0) / (1.33 + 1.0)) ** 2
+    # Less the tables' aerial perspective at 1 m (see the ground test above); the sun's glint
+    # is exp(-tan^2(30 deg) / 0.1^2) ~ 1e-15 of the sun's light there.
+    in_scattered, _ = lookup.sky_radiance(1.0, math.pi, sun_zenith, 0.0)
+    np.testing.assert_allclose(result.radiance[2, 2] - in_scattered[0], f0 * zenith_sky[0], rtol=2e-3)
+
+
+def test_the_sun_glint_peaks_at_the_sun_s_mirror_image_and_leans_towards_the_horizon(tables):
+    camera = Camera("pinhole", 81, 81, 40.0, yaw_deg=90.0, pitch_deg=-30.0)
+    # The sun in the east at 30 deg elevation: its mirror image is 30 deg below the horizon, east,
+    # at the centre pixel (40, 40); the horizon is above the image.
+    peaks = {}
+    for roughness in (0.02, 0.1):
+        result = render_image(
+            tables,
+            camera,
+            camera_altitude_m=20.0,
+            sun_zenith_rad=math.radians(60.0),
+            sun_azimuth_rad=math.radians(90.0),
+            ground="water",
+            water_roughness=roughness,
+        )
+        y = luminance(result.rgb)
+        peaks[roughness] = np.unravel_index(np.argmax(y), y.shape)
+        assert y.max() > 20 * np.median(y)  # the glint far outshines the rest of the sea
+    # A nearly flat sea: the glint is the sun's mirror image.
+    assert abs(peaks[0.02][0] - 40) <= 1 and peaks[0.02][1] == 40
+    # A rougher one: Cox and Munk's glitter, L ~ F D / (4 cos theta_view), has its peak between
+    # the mirror point and the horizon, in the sun's vertical.
+    assert peaks[0.1][0] < peaks[0.02][0] and peaks[0.1][1] == 40
+
+
+def test_the_sun_disc_is_drawn_once_and_carries_the_sun_s_irradiance(tables, lookup):
+    camera = Camera("pinhole", 101, 101, 10.0, yaw_deg=180.0, pitch_deg=45.0)
+    sun_zenith = math.radians(45.0)
+    with_sun = render_image(tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=math.pi)
+    without = render_image(tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=math.pi, include_sun_disc=False)
+    disc = (with_sun.radiance - without.radiance)[..., 1]
+    assert disc[50, 50] > 0 and disc[0, 0] == 0.0
+    # Integrated over the pixels' solid angles, the disc gives E_sun T(view) (within the
+    # pixelation of a disc 10 pixels across).
+    flux = np.sum(disc * camera.solid_angle_per_pixel())
+    _, view_transmittance = lookup.sky_radiance(0.0, sun_zenith, sun_zenith, 0.0)
+    expected = tables.parameters.solar_irradiance_w_m2_nm[1] * view_transmittance[0, 1]
+    assert flux == pytest.approx(expected, rel=0.1)
+
+
+def test_single_vs_multiple_shares_one_scale_and_multiple_scattering_adds_light(tables):
+    single_tables = precompute_tables(earth(), "small", 1)
+    camera = Camera("equirect", 64, 32)
+    comparison = render_single_vs_multiple(
+        single_tables, tables, camera, sun_zenith_rad=math.radians(70.0), sun_azimuth_rad=0.0, include_sun_disc=False
+    )
+    assert comparison.side_by_side.rgb.shape == (32, 128, 3)
+    np.testing.assert_array_equal(comparison.side_by_side.rgb[:, :64], comparison.single.rgb)
+    y_single, y_multiple = luminance(comparison.single.rgb), luminance(comparison.multiple.rgb)
+    assert np.all(y_multiple >= y_single * (1 - 1e-4))
+    # The ground, lit by the sky only through multiple scattering, gains the most.
+    ground_rows = slice(20, 32)
+    assert y_multiple[ground_rows].mean() > 1.1 * y_single[ground_rows].mean()
+    with pytest.raises(OptionError):
+        render_single_vs_multiple(tables, tables, camera, sun_zenith_rad=0.5, sun_azimuth_rad=0.0)
+
+
+def test_bad_options_are_refused(tables):
+    camera = Camera("equirect", 8, 4)
+    with pytest.raises(OptionError):
+        render_image(tables, camera, sun_zenith_rad=0.5, sun_azimuth_rad=0.0, ground="lava")
+    with pytest.raises(OptionError):
+        render_image(tables, camera, sun_zenith_rad=0.5, sun_azimuth_rad=0.0, camera_position_m=(0.0, 0.0, -1000.0))
+    with pytest.raises(OptionError):
+        render_image(tables, camera, sun_zenith_rad=float("nan"), sun_azimuth_rad=0.0)
+
+
+# ----------------------------------------------------------------------------- (4) files
+def test_the_exr_and_png_are_written_and_the_exr_reads_back_equal(tables, tmp_path):
+    camera = Camera("fisheye-equidistant", 48, 48, 180.0, pitch_deg=90.0)
+    result = render_image(tables, camera, sun_zenith_rad=math.radians(60.0), sun_azimuth_rad=0.3)
+    png, exposure = write_render(tmp_path / "sky.exr", result)
+    assert png == tmp_path / "sky.png" and png.exists() and (tmp_path / "sky.exr").exists()
+    assert exposure > 0
+    loaded = read_image(tmp_path / "sky.exr")
+    np.testing.assert_array_equal(loaded.rgb, result.rgb)
+    metadata = metadata_from_header(loaded.header)
+    assert json.loads(metadata["parameters_json"]) == tables.parameters.to_dict()
+    assert json.loads(metadata["camera_json"])["model"] == "fisheye-equidistant"
+    assert float(metadata["preview_exposure"]) == exposure
+    assert read_image(png).rgb.shape == (48, 48, 3)
