@@ -109,7 +109,7 @@ def command_precompute(args: argparse.Namespace) -> None:
         from render.table_export import export_tables_as_exr
 
         written = export_tables_as_exr(tables, args.export_exr)
-        print(f"tables exported as {len(written)} EXR images in {args.export_exr}", file=sys.stderr)
+        print(f"tables exported to {args.export_exr} ({len(written)} files: EXR, PNG previews, manifest.json)", file=sys.stderr)
 
 
 QUERY_COLUMNS = ("altitude_m", "view_zenith_deg", "sun_zenith_deg", "azimuth_deg")

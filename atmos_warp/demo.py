@@ -1,0 +1,252 @@
+"""`atmos-warp demo`: the whole product on the bundled photograph, in one command.
+
+photo -> sky mask and samples (sun found in the image) -> fit (relative colours, unknown
+exposure) -> full-size tables for the fitted atmosphere (cached) -> pictures: the photo beside
+the fitted sky with the same camera and their residual, the same sunset with the Earth
+defaults, the planet from orbit at the terminator, single vs multiple scattering -> an
+index.html report with the pictures, the fitted parameters and their uncertainties, the timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputFileError
+
+BUNDLED_PHOTO = Path(__file__).resolve().parents[1] / "examples" / "data" / "venice_sunset_1k.exr"
+
+
+class Stopwatch:
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.seconds: dict[str, float] = {}
+
+    def say(self, message: str) -> None:
+        if not self.quiet:
+            print(f"[atmos-warp demo] {message}", file=sys.stderr, flush=True)
+
+    def stage(self, name: str):
+        watch = self
+
+        class _Stage:
+            def __enter__(self):
+                watch.say(f"{name} ...")
+                self.start = time.perf_counter()
+
+            def __exit__(self, kind, value, traceback):
+                if kind is None:
+                    watch.seconds[name] = time.perf_counter() - self.start
+                    watch.say(f"{name}: {watch.seconds[name]:.1f} s")
+
+        return _Stage()
+
+
+def _side_by_side(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
+    height = max(image.shape[0] for image in images)
+    pieces = []
+    for index, image in enumerate(images):
+        padded = np.zeros((height, image.shape[1], 3), dtype=np.uint8)
+        padded[: image.shape[0]] = image
+        pieces.append(padded)
+        if index < len(images) - 1:
+            pieces.append(np.full((height, gap, 3), 255, dtype=np.uint8))
+    return np.concatenate(pieces, axis=1)
+
+
+def _stacked(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
+    width = max(image.shape[1] for image in images)
+    pieces = []
+    for index, image in enumerate(images):
+        padded = np.zeros((image.shape[0], width, 3), dtype=np.uint8)
+        padded[:, : image.shape[1]] = image
+        pieces.append(padded)
+        if index < len(images) - 1:
+            pieces.append(np.full((gap, width, 3), 255, dtype=np.uint8))
+    return np.concatenate(pieces, axis=0)
+
+
+def residual_picture(observed: np.ndarray, model: np.ndarray, sky: np.ndarray, limit: float = 0.5) -> tuple[np.ndarray, float]:
+    """Relative difference (model - observed)/observed of luminance on sky pixels, blue-white-red; grey elsewhere."""
+    from .spectrum import linear_srgb_to_luminance
+
+    y_observed = linear_srgb_to_luminance(observed)
+    y_model = linear_srgb_to_luminance(model)
+    relative = np.where(sky & (y_observed > 0), (y_model - y_observed) / np.maximum(y_observed, 1e-12), 0.0)
+    t = np.clip(relative / limit, -1.0, 1.0)
+    picture = np.empty(observed.shape, dtype=np.float64)
+    picture[..., 0] = np.where(t > 0, 1.0, 1.0 + t)
+    picture[..., 1] = 1.0 - np.abs(t)
+    picture[..., 2] = np.where(t < 0, 1.0, 1.0 - t)
+    picture[~sky] = 0.35
+    rms = float(np.sqrt(np.mean(relative[sky] ** 2))) if sky.any() else float("nan")
+    return (np.clip(picture, 0, 1) * 255 + 0.5).astype(np.uint8), rms
+
+
+def run_demo(output: Path, photo: Path = BUNDLED_PHOTO, table_size: str = "bruneton", fit_size: str = "small", quiet: bool = False) -> Path:
+    from fit.photo import photo_to_samples, save_mask_png
+    from fit.report import write_fit_outputs
+    from fit.solve import fit_atmosphere
+    from render.cameras import Camera
+    from render.image import render_image, render_single_vs_multiple, write_render
+    from render.image_io import auto_exposure, read_image, tonemap_to_srgb8, write_png
+
+    from .atomic_io import ensure_writable_folder, write_text_atomic
+    from .cache import cached_tables
+    from .parameters import earth
+    from .precompute import print_progress
+
+    watch = Stopwatch(quiet)
+    output = Path(output)
+    ensure_writable_folder(output / "index.html")
+    progress = None if quiet else print_progress
+    if not Path(photo).exists():
+        raise InputFileError(f"demo photo {photo} does not exist")
+
+    with watch.stage("mask the sky and draw samples"):
+        image = read_image(photo)
+        height, width = image.rgb.shape[:2]
+        camera = Camera("equirect", width, height)
+        samples = photo_to_samples(image, camera, n_samples=500, photo_name=str(photo))
+        save_mask_png(output / "mask.png", samples, image.rgb)
+        watch.say(
+            f"sun found at zenith {samples.sun_zenith_deg:.2f} deg, azimuth {samples.sun_azimuth_deg:.2f} deg; "
+            f"{int(samples.sky_mask.sum())} sky pixels; {len(samples.samples)} samples"
+        )
+
+    with watch.stage("fit the atmosphere"):
+        fitted = fit_atmosphere(
+            samples.samples,
+            earth(),
+            relative=True,
+            sizes=fit_size,
+            progress=None if quiet else (lambda message: watch.say(f"fit {message}")),
+        )
+        write_fit_outputs(output / "fitted.json", fitted, samples.samples, photo=(samples, image, camera))
+        watch.say(f"fit: loss {fitted.loss_initial:.4g} -> {fitted.loss_final:.4g} in {fitted.steps} steps; {fitted.message}")
+
+    with watch.stage("precompute full-size tables (fitted, single scattering, Earth defaults)"):
+        fitted_tables = cached_tables(fitted.parameters, table_size, 4, progress=progress)
+        single_tables = cached_tables(fitted.parameters, table_size, 1, progress=progress)
+        earth_tables = cached_tables(earth(), table_size, 4, progress=progress)
+
+    sun_zenith = math.radians(samples.sun_zenith_deg)
+    sun_azimuth = math.radians(samples.sun_azimuth_deg)
+    pictures: dict[str, str] = {}
+    with watch.stage("render"):
+        # The fitted sky with the photo's camera, scaled by the fitted exposure: directly comparable.
+        exposure = float(np.mean(np.atleast_1d(fitted.exposure_final[0]))) if fitted.exposure_final else 1.0
+        model = render_image(fitted_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
+        defaults = render_image(earth_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
+        photo_rgb = np.nan_to_num(image.rgb, nan=0.0, posinf=0.0, neginf=0.0)
+        display = auto_exposure(np.where(samples.sky_mask[..., None], photo_rgb, 0.0))
+        model_rgb = model.rgb * exposure
+        default_exposure = exposure * float(
+            np.sum(model.rgb[samples.sky_mask]) / max(np.sum(defaults.rgb[samples.sky_mask]), 1e-30)
+        )
+        residual, rms = residual_picture(photo_rgb, model_rgb, samples.sky_mask)
+        comparison = _stacked(
+            [
+                tonemap_to_srgb8(photo_rgb, display),
+                tonemap_to_srgb8(model_rgb, display),
+                residual,
+                tonemap_to_srgb8(defaults.rgb * default_exposure, display),
+            ]
+        )
+        write_png(output / "photo_vs_fitted.png", comparison)
+        pictures["photo_vs_fitted.png"] = (
+            "Top to bottom: the photo; the fitted sky, same camera and fitted exposure; relative difference of "
+            f"luminance on sky pixels (blue: model darker, red: brighter, full colour at 50%; rms {rms:.1%}); "
+            "the Earth defaults with the same camera (scaled to the same mean sky brightness)."
+        )
+        write_render(output / "fitted_sky.exr", model)
+        write_render(output / "earth_default_sky.exr", defaults)
+        pictures["fitted_sky.png"] = "The fitted atmosphere as an HDR panorama (EXR beside it), sea with sky reflection and sun glint."
+
+        orbit_camera = Camera("pinhole", 960, 540, fov_deg=50.0, yaw_deg=0.0, pitch_deg=-90.0)
+        radius = fitted.parameters.bottom_radius_m
+        orbit = render_image(
+            fitted_tables,
+            orbit_camera,
+            sun_zenith_rad=math.radians(90.0),
+            sun_azimuth_rad=math.radians(90.0),
+            camera_position_m=np.array([0.0, 0.0, 3.0 * radius]),
+            ground="water",
+        )
+        write_render(output / "planet_from_orbit.exr", orbit)
+        pictures["planet_from_orbit.png"] = "The planet from 4 radii at the terminator, with the fitted atmosphere: the limb glows, the night side is dark."
+
+        sunset_camera = Camera("pinhole", 640, 360, fov_deg=90.0, yaw_deg=samples.sun_azimuth_deg, pitch_deg=8.0)
+        pair = render_single_vs_multiple(
+            single_tables, fitted_tables, sunset_camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water"
+        )
+        shared_exposure = auto_exposure(pair.multiple.rgb)
+        write_png(output / "single_vs_multiple.png", _side_by_side([tonemap_to_srgb8(pair.single.rgb, shared_exposure), tonemap_to_srgb8(pair.multiple.rgb, shared_exposure)]))
+        pictures["single_vs_multiple.png"] = "The sunset with single scattering only (left) and with 4 orders (right), same exposure."
+        pictures["mask.png"] = "The sky mask: masked pixels tinted by reason (below the horizon, non-sky, sun), samples as green dots."
+        pictures["fitted.convergence.png"] = "Fit convergence: loss per step."
+        pictures["fitted.residual.png"] = "Fit residuals."
+
+    report = json.loads((output / "fitted.report.json").read_text())
+    write_text_atomic(output / "index.html", _index_html(report, pictures, watch.seconds, fitted_tables.timings_s))
+    watch.say(f"done: open {output / 'index.html'}")
+    return output / "index.html"
+
+
+def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str, float], table_seconds: dict[str, float]) -> str:
+    def cell(value) -> str:
+        if isinstance(value, float):
+            return f"{value:.6g}"
+        if isinstance(value, list):
+            return ", ".join(cell(v) for v in value)
+        return html.escape(str(value))
+
+    rows = []
+    fitted = report.get("fitted_values", {})
+    initial = report.get("initial_values", {})
+    errors = report.get("std_error", {})
+    for key in report.get("free", []):
+        rows.append(f"<tr><td>{html.escape(key)}</td><td>{cell(initial.get(key, ''))}</td><td>{cell(fitted.get(key, ''))}</td><td>{cell(errors.get(key, ''))}</td></tr>")
+    summary = "".join(
+        f"<tr><td>{html.escape(name)}</td><td>{cell(report.get(name, ''))}</td></tr>"
+        for name in ("loss_initial", "loss_final", "rel_rms_initial", "rel_rms_final", "steps", "wall_s", "converged", "message", "conversion_method", "aerosol_optical_depth_550nm")
+        if name in report
+    )
+    timings = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.1f}</td></tr>" for k, v in stage_seconds.items())
+    figures = "".join(
+        f'<figure><img src="{html.escape(name)}" style="max-width:100%"><figcaption>{html.escape(text)}</figcaption></figure>'
+        for name, text in pictures.items()
+    )
+    return f"""<!doctype html>
+<html><head><meta charset="utf-8"><title>atmos-warp demo</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:2px 8px}} figure{{margin:1.5em 0}}</style></head>
+<body><h1>atmos-warp demo: a sunset photo, its fitted atmosphere, the planet</h1>
+<p>Photo: venice_sunset_1k.exr (Greg Zaal, Poly Haven, CC0). Fitted parameters: <a href="fitted.json">fitted.json</a>, report: <a href="fitted.report.json">fitted.report.json</a>.</p>
+<h2>Fitted parameters (1-sigma from the Gauss-Newton approximation)</h2>
+<table><tr><th>key</th><th>start</th><th>fitted</th><th>std error</th></tr>{''.join(rows)}</table>
+<h2>Fit</h2><table>{summary}</table>
+<h2>Pictures</h2>{figures}
+<h2>Timings (s)</h2><table>{timings}</table>
+</body></html>
+"""
+
+
+def command_demo(args: argparse.Namespace) -> None:
+    index = run_demo(args.output, args.photo, args.table_size, args.fit_size, args.quiet)
+    print(f"demo report: {index}", file=sys.stderr)
+
+
+def add_subcommands(commands) -> None:
+    p = commands.add_parser("demo", help="the whole product on the bundled sunset photo: mask, fit, tables, pictures, report")
+    p.add_argument("-o", "--output", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    p.add_argument("--photo", type=Path, default=BUNDLED_PHOTO, help="an equirectangular sky photo (default: the bundled one)")
+    p.add_argument("--table-size", default="bruneton", help="table sizes of the pictures (default bruneton)")
+    p.add_argument("--fit-size", default="small", help="table sizes during the fit (default small)")
+    p.set_defaults(handler=command_demo)
