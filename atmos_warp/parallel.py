@@ -143,6 +143,10 @@ def _worker_main(connection) -> None:
 
 def _serve_on_standard_streams() -> None:
     """Entry point of the worker subprocess; its stdout carries only the protocol."""
+    import signal
+
+    # Ctrl-C reaches the whole process group; the main process handles it and closes us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     protocol_out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # anything printed (Warp's messages) goes to stderr instead
     _worker_main(_PipeConnection(sys.stdin.buffer, protocol_out))
