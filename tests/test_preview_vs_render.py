@@ -1,0 +1,235 @@
+"""The OpenGL preview (render/preview.py) against the Warp image renderer (render/image.py).
+
+Both renderers shade the same view rays with Bruneton's rendering functions from the same
+precomputed tables (small Earth tables, 4 orders), so for one camera and one Sun their frames
+must agree up to how each evaluates them. What is compared, like with like:
+
+* the preview's frame is uint8 sRGB-encoded 1 - exp(-L exposure) of the *spectral* channels
+  (680, 550, 440 nm shown as red, green, blue: rgb_channels (0, 1, 2), the three wavelengths of
+  `earth()`); the image renderer's `RenderResult.radiance` holds the same channels (its `rgb`
+  is a colour conversion the preview does not make), which goes through the same tone map and
+  the same rounding to bytes (`preview.tone_map`, `preview.to_uint8`);
+* the same rays: `Camera('pinhole', W, H, fov, yaw, pitch, 0)` and the preview's look-at camera
+  with up = +z are the same pinhole (horizontal fov, square pixels, pixel centres at +0.5, row 0
+  at the top), checked below to 1e-12;
+* the same Sun: the image renderer draws the disc at its true radius here
+  (widen_sun_to_pixel=False, as the preview draws it; by default it widens a disc smaller than
+  a pixel), at E_sun / (pi alpha^2) times the transmittance, as the preview does;
+* the same ground: the Lambertian sphere (ground='albedo').
+
+The tolerance, in 8-bit levels, on the pixels away from the discontinuities of the shading:
+
+* each frame is rounded to bytes on its own, so two renderers that agree to float precision
+  still differ by 1 level wherever the exact value falls near a rounding boundary;
+* llvmpipe (as GPUs) filters textures with 8-bit sub-texel weights (1/256 of a texel) and
+  evaluates everything in float32, lengths in km (r ~ 6360 km resolves ~0.5 m), where the Warp
+  kernel uses exact weights and float64 geometry; along the steep mu axis of the scattering
+  table near the horizon this moves a value by up to another level;
+
+so the median must be <= 1 level (it is 0), the 99th percentile <= 2 levels and the maximum
+<= 6 levels (a margin for a steep texel pair). Excluded: the pixels within MARGIN_PX pixels of
+the planet's limb (the horizon line seen from the ground), of the top of the atmosphere seen
+from space and of the Sun's limb, where float32 and float64 can put a ray on different sides of
+the edge (ground or sky, sky or space, in or out of the Sun) and the difference is the full
+contrast of the edge. At the horizon seen from 10 m the preview's float32 ray-planet
+discriminant R^2 - (|p|^2 - (p.v)^2) is resolved to ~4 km^2 (the ulp of |p|^2 ~ 4e7 km^2), which
+moves the horizon by ~3e-5 rad: rays that miss the ground by that much are shaded as grazing
+ground hits, 50 to 115 levels darker than the Warp kernel's horizon sky. They are a thin line:
+the test also bounds how many pixels differ by more than 6 levels over the whole frame.
+
+Measured on llvmpipe (Mesa 22.3.6), 200x150: median 0, 99th percentile 0 or 1, maximum 1 or 2
+levels on the compared pixels of every view, 0 in the Sun's disc; 0.03 % of a frame (one row of
+pixels at the horizon) differs by more. The tolerance does catch real mistakes: the Sun's
+zenith angle off by 0.5 deg in one renderer gives a 99th percentile of 21 levels at sunset and
+4 from space.
+
+The test skips, with the reason, only when no offscreen GL context can be created.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from atmos_warp.parameters import earth
+from atmos_warp.precompute import precompute_tables
+from render import preview
+from render.cameras import Camera
+from render.image import render_image
+
+WIDTH, HEIGHT = 200, 150
+#: Pixels excluded on either side of the horizon / limb / Sun's limb (as tests/test_preview.py).
+MARGIN_PX = 2.0
+MEDIAN_LEVELS = 1
+P99_LEVELS = 2
+MAX_LEVELS = 6
+#: At most this share of the whole frame (edges included) may differ by more than MAX_LEVELS.
+EDGE_SHARE = 0.005
+#: The ground camera: a 10 m mast (the preview's float32 km positions resolve ~0.5 m, so
+#: views from less than a few metres are precision limited by design, see preview.py).
+GROUND_ALTITUDE_M = 10.0
+SUN_AZIMUTH_DEG = 135.0
+
+
+def _forward(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
+    return np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch), math.sin(pitch)])
+
+
+def _ground_view(sun_zenith_deg: float, pitch_deg: float, exposure: float = 10.0) -> dict:
+    """From the ground, looking towards the Sun's azimuth with a 90 deg horizontal fov."""
+    return dict(position=np.array([0.0, 0.0, GROUND_ALTITUDE_M]), yaw=SUN_AZIMUTH_DEG, pitch=pitch_deg, fov=90.0,
+                sun_zenith=sun_zenith_deg, sun_azimuth=SUN_AZIMUTH_DEG, exposure=exposure)
+
+
+def _space_view(sun_zenith_deg: float, sun_azimuth_deg: float) -> dict:
+    """The whole planet from ~2.6 planet radii from its centre, the Sun lighting it from the side."""
+    radius = earth().bottom_radius_m
+    position = np.array([0.0, -2.5 * radius, -0.2 * radius])
+    to_centre = np.array([0.0, 0.0, -radius]) - position
+    to_centre /= np.linalg.norm(to_centre)
+    return dict(position=position, yaw=math.degrees(math.atan2(to_centre[0], to_centre[1])),
+                pitch=math.degrees(math.asin(to_centre[2])), fov=60.0, sun_zenith=sun_zenith_deg,
+                sun_azimuth=sun_azimuth_deg, exposure=10.0)
+
+
+VIEWS = {
+    # The Sun 30 deg from the zenith, in the upper part of the image (Mie glow), sky only.
+    "sun_zenith_30": _ground_view(30.0, 45.0),
+    # Sky, horizon and ground with aerial perspective.
+    "sun_zenith_60": _ground_view(60.0, 15.0),
+    "sun_zenith_80": _ground_view(80.0, 12.0),
+    # Sunset: the Sun on the horizon (mu_s = 0), red sky, the disc cut by the horizon.
+    "sunset": _ground_view(90.0, 12.0),
+    # Twilight: the Sun 6 deg below the horizon (the Mie term of the aerial perspective faded).
+    "twilight": _ground_view(96.0, 12.0, exposure=40.0),
+    # The planet from space: day side, terminator, night side, the limb, empty space.
+    "space": _space_view(60.0, 250.0),
+}
+
+
+@pytest.fixture(scope="module")
+def gl():
+    available, info = preview.gl_context_available()
+    if not available:
+        pytest.skip(f"no offscreen OpenGL context can be created here: {info}")
+    return info
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return precompute_tables(earth(), "small", 4)
+
+
+@pytest.fixture(scope="module")
+def renderer(gl, tables):
+    """One offscreen preview renderer for every view (WIDTH x HEIGHT). One at a time: pyrender's
+    EGL platform terminates the process-wide EGL display when a renderer is deleted, which
+    leaves any other renderer still open without a usable context."""
+    mapping = {key: getattr(tables, key) for key in preview.TABLE_KEYS}
+    with preview.PreviewRenderer(tables.parameters, mapping, width=WIDTH, height=HEIGHT) as opened:
+        yield opened
+
+
+def _edge_free_pixels(directions: np.ndarray, position: np.ndarray, sun: np.ndarray, fov_deg: float, width: int,
+                      params) -> np.ndarray:
+    """(H, W) True farther than MARGIN_PX pixels (in angle) from the planet's limb, the top of
+    the atmosphere's limb (both only where the camera is outside that sphere) and the Sun's limb."""
+    margin = MARGIN_PX * math.radians(fov_deg) / width
+    radius_m, top_radius_m = params.bottom_radius_m, params.top_radius_m
+    to_centre = np.array([0.0, 0.0, -radius_m]) - position
+    distance = float(np.linalg.norm(to_centre))
+    angle_from_centre = np.arccos(np.clip(directions @ (to_centre / distance), -1.0, 1.0))
+    keep = np.ones(directions.shape[:2], dtype=bool)
+    for sphere in (radius_m, top_radius_m):
+        if distance > sphere:
+            keep &= np.abs(angle_from_centre - math.asin(sphere / distance)) > margin
+    angle_from_sun = np.arccos(np.clip(directions @ sun, -1.0, 1.0))
+    keep &= np.abs(angle_from_sun - params.sun_angular_radius_rad) > margin
+    return keep
+
+
+def _both_frames(renderer, tables, view: dict):
+    """(preview uint8, Warp radiance tone-mapped to uint8, compared-pixel mask, Warp radiance)."""
+    params = tables.parameters
+    width, height = renderer.width, renderer.height
+    position = view["position"]
+    forward = _forward(view["yaw"], view["pitch"])
+    sun = preview.sun_direction_from_angles(view["sun_zenith"], view["sun_azimuth"])
+    camera = Camera("pinhole", width, height, view["fov"], view["yaw"], view["pitch"], 0.0)
+
+    # The same rays: the Warp camera and the preview's look-at camera (up = +z, no roll).
+    directions, valid = camera.pixel_directions()
+    directions = directions.reshape(height, width, 3)
+    assert valid.all()
+    np.testing.assert_allclose(
+        preview.pinhole_view_directions(position, position + 1e5 * forward, (0.0, 0.0, 1.0), view["fov"], width,
+                                        height), directions, atol=1e-12)
+
+    frame = renderer.render(camera_position_m=position, look_at_m=position + 1e5 * forward,
+                            up=(0.0, 0.0, 1.0), fov_deg=view["fov"], sun_direction=sun,
+                            exposure=view["exposure"])
+    result = render_image(tables, camera, sun_zenith_rad=math.radians(view["sun_zenith"]),
+                          sun_azimuth_rad=math.radians(view["sun_azimuth"]), camera_position_m=position,
+                          include_sun_disc=True, ground="albedo", widen_sun_to_pixel=False)
+    assert result.radiance.shape == (height, width, 3)  # earth(): 3 wavelengths, the preview's 3 channels
+    expected = preview.to_uint8(preview.tone_map(result.radiance, view["exposure"]))
+    keep = _edge_free_pixels(directions, position, sun, view["fov"], width, params)
+    return frame, expected, keep, result.radiance
+
+
+def _levels(frame: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Per pixel, the largest absolute difference over the three channels, in 8-bit levels."""
+    return np.abs(frame.astype(np.int64) - expected.astype(np.int64)).max(axis=-1)
+
+
+@pytest.mark.parametrize("name", list(VIEWS))
+def test_preview_frame_agrees_with_the_image_renderer(renderer, tables, name):
+    view = VIEWS[name]
+    frame, expected, keep, _ = _both_frames(renderer, tables, view)
+    assert frame.shape == expected.shape == (HEIGHT, WIDTH, 3) and frame.dtype == np.uint8
+
+    # The views are not trivial: real structure, not saturated, and almost every pixel compared.
+    assert expected.std() > 5.0, f"{name}: the expected frame is nearly uniform"
+    assert (expected == 255).all(axis=-1).mean() < 0.02, f"{name}: the expected frame is saturated"
+    assert keep.mean() > 0.85, f"{name}: only {keep.mean():.1%} of the pixels are away from the edges"
+
+    levels = _levels(frame, expected)
+    compared = levels[keep]
+    median, p99, worst = float(np.median(compared)), float(np.percentile(compared, 99)), int(compared.max())
+    edge_share = float((levels > MAX_LEVELS).mean())
+    print(f"{name}: {keep.mean():.1%} of pixels compared, median {median:g}, p99 {p99:g}, max {worst} levels; "
+          f"{edge_share:.2%} of the frame (edges included) over {MAX_LEVELS} levels (max {levels.max()})")
+    row, col = np.unravel_index(np.argmax(np.where(keep, levels, -1)), levels.shape)
+    where = f"worst compared pixel (row {row}, col {col}): preview {frame[row, col]} vs Warp {expected[row, col]}"
+    assert median <= MEDIAN_LEVELS, f"{name}: median {median} levels; {where}"
+    assert p99 <= P99_LEVELS, f"{name}: 99th percentile {p99} levels; {where}"
+    assert worst <= MAX_LEVELS, f"{name}: max {worst} levels; {where}"
+    assert edge_share <= EDGE_SHARE, f"{name}: {edge_share:.2%} of the frame differs by more than {MAX_LEVELS} levels"
+
+
+@pytest.mark.parametrize("sun_zenith_deg", [30.0, 89.0])
+def test_sun_disc_agrees_with_the_image_renderer(renderer, tables, sun_zenith_deg):
+    """The solar disc itself, E_sun / (pi alpha^2) T: a 3 deg view centred on the Sun (the disc
+    ~18 pixels in radius), at an exposure that keeps it below white (the sky is then ~black)."""
+    sun = preview.sun_direction_from_angles(sun_zenith_deg, SUN_AZIMUTH_DEG)
+    view = dict(position=np.array([0.0, 0.0, GROUND_ALTITUDE_M]), yaw=SUN_AZIMUTH_DEG,
+                pitch=math.degrees(math.asin(sun[2])), fov=3.0, sun_zenith=sun_zenith_deg,
+                sun_azimuth=SUN_AZIMUTH_DEG, exposure=5e-5)
+    frame, expected, keep, radiance = _both_frames(renderer, tables, view)
+    # 680 nm, at the centre of the disc: E_sun / (pi alpha^2) times a transmittance in (0, 1).
+    params = tables.parameters
+    disc_radiance = params.array("solar_irradiance_w_m2_nm")[0] / (math.pi * params.sun_angular_radius_rad**2)
+    assert 0.1 * disc_radiance < radiance[HEIGHT // 2, WIDTH // 2, 0] < disc_radiance
+    inside = keep & (np.arccos(np.clip(preview.pinhole_view_directions(
+        view["position"], view["position"] + 1e5 * sun, (0.0, 0.0, 1.0), 3.0, WIDTH, HEIGHT) @ sun, -1.0, 1.0))
+        < params.sun_angular_radius_rad)
+    assert inside.sum() >= 500
+    assert 20 < expected[inside].max() < 255  # the disc is visible, not clipped
+    levels = _levels(frame, expected)
+    print(f"sun disc at zenith {sun_zenith_deg:g} deg: {inside.sum()} disc pixels, max {levels[inside].max()} "
+          f"levels; all compared pixels max {levels[keep].max()}")
+    assert levels[inside].max() <= P99_LEVELS
+    assert levels[keep].max() <= MAX_LEVELS
