@@ -78,6 +78,21 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     return concatenate([r[0].samples for r in results]), results
 
 
+def _check_sun_within_tables(samples, parameters) -> None:
+    """The tables cover sun zenith angles up to acos(mu_s_min); a fit cannot use samples beyond."""
+    import math
+
+    import numpy as np
+
+    limit = math.degrees(math.acos(parameters.mu_s_min))
+    beyond = np.flatnonzero(np.asarray(samples.sun_zenith_deg) > limit)
+    if beyond.size:
+        raise OptionError(
+            f"sample {beyond[0]}: sun_zenith_deg = {samples.sun_zenith_deg[beyond[0]]:g} is below mu_s_min; "
+            f"valid range is [0, {limit:.2f}] (acos(mu_s_min) of the parameters)"
+        )
+
+
 def command_fit(args: argparse.Namespace) -> None:
     from atmos_warp.atomic_io import ensure_writable_folder
     from atmos_warp.cli import load_parameters
@@ -103,6 +118,7 @@ def command_fit(args: argparse.Namespace) -> None:
 
         samples = concatenate([read_samples_csv(path, group=index) for index, path in enumerate(args.samples)])
         photos = []
+    _check_sun_within_tables(samples, initial)
     from .solve import evaluate_loss_and_gradient, fit_atmosphere
 
     if args.evaluate:

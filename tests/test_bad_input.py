@@ -137,3 +137,89 @@ def test_radiance_end_to_end_and_console_script(tmp_path, params_file, queries):
     assert np.all(values[:, 4:7] > 0) and np.all((values[:, 7:] > 0) & (values[:, 7:] < 1))
     bad = subprocess.run(command[:-4] + ["--in", str(tmp_path / "nope.csv"), "-o", str(out)], capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "nope.csv" in bad.stderr
+
+
+# ------------------------------------------------------------------------------ photos and renders
+@pytest.fixture(scope="module")
+def sky_photo(tmp_path_factory):
+    """A small synthetic equirect sky: smooth gradient above the horizon, dark ground below."""
+    from render.image_io import write_exr
+
+    height, width = 64, 128
+    rows = (np.arange(height) + 0.5) / height
+    sky = np.empty((height, width, 3), dtype=np.float32)
+    sky[...] = np.stack([0.2 + 0.3 * rows, 0.3 + 0.3 * rows, 0.8 - 0.2 * rows], axis=-1)[:, None, :]
+    sky[height // 2 :] = 0.02
+    path = tmp_path_factory.mktemp("photos") / "sky.exr"
+    write_exr(path, sky)
+    return path
+
+
+def test_truncated_and_corrupt_photos(capsys, tmp_path, sky_photo):
+    truncated = tmp_path / "truncated.exr"
+    truncated.write_bytes(sky_photo.read_bytes()[:300])
+    assert_user_error(*run_cli(capsys, "fit", "--photo", truncated, "--camera", "equirect", "-o", tmp_path / "f.json"), "truncated.exr")
+    garbage = tmp_path / "garbage.png"
+    garbage.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)
+    assert_user_error(*run_cli(capsys, "fit", "--photo", garbage, "--camera", "equirect", "-o", tmp_path / "f.json"), "garbage.png")
+    jpeg = tmp_path / "broken.jpg"
+    jpeg.write_bytes(b"\xff\xd8\xff\xe0" + b"\x10" * 30)
+    assert_user_error(*run_cli(capsys, "fit", "--photo", jpeg, "--camera", "equirect", "-o", tmp_path / "f.json"), "broken.jpg")
+    assert_user_error(*run_cli(capsys, "fit", "--photo", tmp_path / "none.exr", "--camera", "equirect", "-o", tmp_path / "f.json"), "none.exr")
+    assert not (tmp_path / "f.json").exists()
+
+
+def test_photo_with_no_usable_sky(capsys, tmp_path):
+    from render.image_io import write_exr
+
+    dark = tmp_path / "night.exr"
+    write_exr(dark, np.zeros((32, 64, 3), dtype=np.float32))
+    assert_user_error(
+        *run_cli(capsys, "fit", "--photo", dark, "--camera", "equirect", "--sun-zenith", "60", "--sun-azimuth", "0", "-o", tmp_path / "f.json"),
+        "no usable sky",
+    )
+
+
+def test_photo_nan_pixels_are_masked_and_counted(tmp_path, sky_photo):
+    from fit.photo import photo_to_samples
+    from render.cameras import Camera
+    from render.image_io import read_image, write_exr
+
+    image = read_image(sky_photo)
+    rgb = image.rgb.copy()
+    rgb[5:8, 10:20] = np.nan
+    path = tmp_path / "nan.exr"
+    # write_exr refuses NaN (our outputs never hold NaN), so write this test input with OpenEXR directly
+    import OpenEXR
+
+    channels = {name: np.ascontiguousarray(rgb[..., i]) for i, name in enumerate("RGB")}
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, channels).write(str(path))
+    loaded = read_image(path)
+    assert loaded.nonfinite_pixels == 30
+    result = photo_to_samples(loaded, Camera("equirect", 128, 64), sun_zenith_deg=60.0, sun_azimuth_deg=0.0, n_samples=50)
+    assert result.reasons["nonfinite"] == 30
+    assert np.all(np.isfinite(result.samples.values))
+
+
+def test_sun_below_the_horizon_where_the_photo_shows_it(capsys, tmp_path, sky_photo):
+    # A sun pixel given in the ground half of a levelled panorama contradicts a visible sun.
+    assert_user_error(
+        *run_cli(capsys, "fit", "--photo", sky_photo, "--camera", "equirect", "--sun-pixel", "64,60", "-o", tmp_path / "f.json"),
+        "horizon",
+    )
+
+
+def test_render_option_errors(capsys, tmp_path, params_file):
+    base = ["render", "--params", params_file, "--table-size", "tiny", "--no-cache"]
+    assert_user_error(*run_cli(capsys, *base, "--size", "big", "-o", tmp_path / "a.exr"), "--size", "WIDTHxHEIGHT")
+    assert_user_error(*run_cli(capsys, *base, "--sun-zenith", "200", "-o", tmp_path / "a.exr"), "--sun-zenith", "[0, 180]")
+    assert_user_error(*run_cli(capsys, *base, "-o", tmp_path / "a.png"), ".exr")
+    assert_user_error(*run_cli(capsys, *base, "--camera", "pinhole", "--fov", "200", "-o", tmp_path / "a.exr"), "fov")
+    assert_user_error(*run_cli(capsys, *base, "--time", "yesterday", "--lat", "42", "--lon", "-76", "-o", tmp_path / "a.exr"), "yesterday")
+    assert not list(tmp_path.glob("a.*"))
+
+
+def test_sun_below_mu_s_min_in_samples(capsys, tmp_path, params_file):
+    samples = tmp_path / "s.csv"
+    samples.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n30,0,110,0.01,0.01,0.01\n")
+    assert_user_error(*run_cli(capsys, "fit", samples, "--params", params_file, "-o", tmp_path / "f.json"), "sun_zenith_deg", "110")
