@@ -12,46 +12,22 @@ Writes noon_sky_allsky.png and noon_sky_south.png (and their EXRs with --exr) to
 
 from __future__ import annotations
 
-import argparse
 import math
-import os
-import shutil
-import sys
-import tempfile
 from pathlib import Path
 
-REPOSITORY = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPOSITORY))
-os.environ.setdefault("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache"))
+from example_support import example_arguments, save  # noqa: E402  (sets the import path)
 
 from atmos_warp.cache import cached_tables  # noqa: E402
 from atmos_warp.parameters import earth  # noqa: E402
 from render.cameras import Camera  # noqa: E402
-from render.image import render_image, write_render  # noqa: E402
+from render.image import render_image  # noqa: E402
 
 SUN_ZENITH_DEG = 25.0
 SUN_AZIMUTH_DEG = 180.0
 
 
-def save(result, out: Path, name: str, keep_exr: bool, exposure: float | None = None) -> Path:
-    """The PNG preview in `out` (and the EXR beside it with keep_exr); returns the PNG's path."""
-    out.mkdir(parents=True, exist_ok=True)
-    if keep_exr:
-        png, exposure = write_render(out / f"{name}.exr", result, exposure)
-    else:
-        with tempfile.TemporaryDirectory() as temporary:
-            written, exposure = write_render(Path(temporary) / f"{name}.exr", result, exposure)
-            png = Path(shutil.move(str(written), out / f"{name}.png"))
-    print(f"{png}  (exposure {exposure:.4g}, {result.rgb.shape[1]}x{result.rgb.shape[0]})")
-    return png
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--size", default="bruneton", help="table sizes: bruneton (default) or small")
-    parser.add_argument("--out", type=Path, default=REPOSITORY / "examples" / "images")
-    parser.add_argument("--exr", action="store_true", help="keep the EXR files beside the PNGs")
-    args = parser.parse_args()
+    args = example_arguments(__doc__)
     tables = cached_tables(earth(), args.size, 4)
     sun = dict(sun_zenith_rad=math.radians(SUN_ZENITH_DEG), sun_azimuth_rad=math.radians(SUN_AZIMUTH_DEG))
 

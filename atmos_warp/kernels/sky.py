@@ -15,13 +15,29 @@ import warp as wp
 
 from .geometry import Atmosphere, ray_intersects_ground
 from .phase import mie_phase, rayleigh_phase
-from .precision import MIE_PHASE_G, SOLAR_IRRADIANCE, real, vec3r
+from .precision import MIE_PHASE_G, SOLAR_IRRADIANCE, real, vec3r, vec4r
 from .scattering_lookup import irradiance, scattering
 from .transmittance import (
     compute_transmittance_to_top_atmosphere_boundary,
     transmittance_to_sun,
     transmittance_to_top_atmosphere_boundary,
 )
+
+
+@wp.func
+def viewer_at_atmosphere_entry(atmosphere: Atmosphere, r: real, mu: real, mu_s: real, nu: real) -> vec4r:
+    """(r, mu, mu_s, 1) where the view ray of a viewer above the atmosphere enters it; (.., 0) if it misses.
+
+    The entry is the nearer root of d^2 + 2 r mu d + r^2 = Rt^2; along the ray the cosines become
+    (r mu + d) / Rt and (r mu_s + d nu) / Rt.
+    """
+    rt = atmosphere.top_radius
+    r_mu = r * mu
+    discriminant = r_mu * r_mu - (r - rt) * (r + rt)
+    if discriminant < real(0.0) or r_mu > real(0.0):
+        return vec4r(r, mu, mu_s, real(0.0))
+    d = -r_mu - wp.sqrt(discriminant)
+    return vec4r(rt, wp.clamp((r_mu + d) / rt, real(-1.0), real(1.0)), wp.clamp((r * mu_s + d * nu) / rt, real(-1.0), real(1.0)), real(1.0))
 
 
 @wp.func
@@ -35,17 +51,13 @@ def sky_radiance(
     mu_s: real,
     nu: real,
 ) -> vec3r:
-    rt = atmosphere.top_radius
-    if r > rt:
-        r_mu = r * mu
-        # Distance to the entry point: the nearer root of d^2 + 2 r mu d + r^2 = Rt^2.
-        discriminant = r_mu * r_mu - (r - rt) * (r + rt)
-        if discriminant < real(0.0) or r_mu > real(0.0):
+    if r > atmosphere.top_radius:
+        entry = viewer_at_atmosphere_entry(atmosphere, r, mu, mu_s, nu)
+        if entry[3] == real(0.0):
             return vec3r(real(0.0), real(0.0), real(0.0))
-        d = -r_mu - wp.sqrt(discriminant)
-        mu = wp.clamp((r_mu + d) / rt, real(-1.0), real(1.0))
-        mu_s = wp.clamp((r * mu_s + d * nu) / rt, real(-1.0), real(1.0))
-        r = rt
+        r = entry[0]
+        mu = entry[1]
+        mu_s = entry[2]
     ground = ray_intersects_ground(atmosphere, r, mu)
     s = scattering(atmosphere, scattering_table, r, mu, mu_s, nu, ground)
     s_mie = scattering(atmosphere, single_mie_table, r, mu, mu_s, nu, ground)
@@ -57,15 +69,12 @@ def view_transmittance_to_top(
     atmosphere: Atmosphere, transmittance: wp.array2d(dtype=vec3r), r: real, mu: real
 ) -> vec3r:
     """Transmittance from the viewer to the top along the view; 0 if the ray hits the ground."""
-    rt = atmosphere.top_radius
-    if r > rt:
-        r_mu = r * mu
-        discriminant = r_mu * r_mu - (r - rt) * (r + rt)
-        if discriminant < real(0.0) or r_mu > real(0.0):
+    if r > atmosphere.top_radius:
+        entry = viewer_at_atmosphere_entry(atmosphere, r, mu, real(0.0), real(0.0))
+        if entry[3] == real(0.0):
             return vec3r(real(1.0), real(1.0), real(1.0))
-        d = -r_mu - wp.sqrt(discriminant)
-        mu = wp.clamp((r_mu + d) / rt, real(-1.0), real(1.0))
-        r = rt
+        r = entry[0]
+        mu = entry[1]
     if ray_intersects_ground(atmosphere, r, mu):
         return vec3r(real(0.0), real(0.0), real(0.0))
     return transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r, mu)
