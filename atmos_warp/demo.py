@@ -90,7 +90,14 @@ def residual_picture(observed: np.ndarray, model: np.ndarray, sky: np.ndarray, l
     return (np.clip(picture, 0, 1) * 255 + 0.5).astype(np.uint8), rms
 
 
-def run_demo(output: Path, photo: Path = BUNDLED_PHOTO, table_size: str = "bruneton", fit_size: str = "small", quiet: bool = False) -> Path:
+def run_demo(
+    output: Path,
+    photo: Path = BUNDLED_PHOTO,
+    table_size: str = "bruneton",
+    fit_size: str = "small",
+    quiet: bool = False,
+    n_samples: int = 500,
+) -> Path:
     from fit.photo import photo_to_samples, save_mask_png
     from fit.report import write_fit_outputs
     from fit.solve import fit_atmosphere
@@ -114,7 +121,7 @@ def run_demo(output: Path, photo: Path = BUNDLED_PHOTO, table_size: str = "brune
         image = read_image(photo)
         height, width = image.rgb.shape[:2]
         camera = Camera("equirect", width, height)
-        samples = photo_to_samples(image, camera, n_samples=500, photo_name=str(photo))
+        samples = photo_to_samples(image, camera, n_samples=n_samples, photo_name=str(photo))
         save_mask_png(output / "mask.png", samples, image.rgb)
         watch.say(
             f"sun found at zenith {samples.sun_zenith_deg:.2f} deg, azimuth {samples.sun_azimuth_deg:.2f} deg; "
@@ -126,8 +133,10 @@ def run_demo(output: Path, photo: Path = BUNDLED_PHOTO, table_size: str = "brune
             samples.samples,
             earth(),
             relative=True,
+            # A photo's white balance is unknown too: a gain per channel, beside the exposure.
+            white_balance=True,
             sizes=fit_size,
-            progress=None if quiet else (lambda message: watch.say(f"fit {message}")),
+            progress=None if quiet else (lambda step, loss, seconds: watch.say(f"fit step {step}: loss {loss:.6g} ({seconds:.1f} s)")),
         )
         write_fit_outputs(output / "fitted.json", fitted, samples.samples, photo=(samples, image, camera))
         watch.say(f"fit: loss {fitted.loss_initial:.4g} -> {fitted.loss_final:.4g} in {fitted.steps} steps; {fitted.message}")

@@ -127,9 +127,9 @@ def command_fit(args: argparse.Namespace) -> None:
         return
     from .report import write_fit_outputs
 
-    def progress(message) -> None:
+    def progress(step: int, loss: float, seconds: float) -> None:
         if not args.quiet:
-            print(f"[atmos-warp] fit {message}", file=sys.stderr, flush=True)
+            print(f"[atmos-warp] fit step {step}: loss {loss:.6g} ({seconds:.1f} s)", file=sys.stderr, flush=True)
 
     result = fit_atmosphere(
         samples,

@@ -1,0 +1,348 @@
+"""Writing what a fit found: the fitted parameters, a JSON report and two pictures.
+
+`write_fit_outputs("out/FITTED.json", result, samples, photo=None)` writes, each atomically
+(a reader never sees half a file):
+
+* ``FITTED.json``: the fitted `AtmosphereParameters` (loadable with `AtmosphereParameters.load`);
+* ``FITTED.report.json``: how the fit went and what it means physically: the losses, the
+  relative RMS per channel before and after, steps, wall time, the free parameters with their
+  initial and fitted values and standard errors, convergence, the message, the colour
+  conversion used, the exposure per group, and derived quantities: the aerosol optical depth
+  at 550 nm (Mie extinction x H_M; the extinction interpolated in log-log if 550 nm is not a
+  model wavelength), the Rayleigh optical depth at 550 nm, the Mie single-scattering albedo,
+  and the Angstrom exponent of the aerosol extinction (least-squares slope of -ln(beta_M)
+  against ln(lambda); only meaningful when a per-wavelength Mie key was free);
+* ``FITTED.convergence.png``: the loss after every solver step, log scale, one colour per stage;
+* ``FITTED.residual.png``: observed and fitted values and their relative difference against
+  view zenith and against azimuth from the sun (initial model in grey); for a photograph
+  (`photo` a `fit.photo.PhotoSamples` with `sample_pixels` and `sky_mask`) a second row of
+  images: the observed photo (the image itself if `photo_image` is given, else the samples
+  spread over the sky by nearest neighbour), the fitted model at the sample pixels spread the
+  same way, and their relative difference in luminance.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from atmos_warp.atomic_io import atomic_output, write_text_atomic  # noqa: E402
+from atmos_warp.parameters import AtmosphereParameters  # noqa: E402
+from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS, srgb_encode  # noqa: E402
+
+#: Stage name -> colour in the convergence plot.
+STAGE_COLOURS = {"coarse": "tab:orange", "corrected": "tab:green", "final": "tab:blue"}
+#: The longest side of the image panels, in pixels (larger photos are subsampled for display).
+IMAGE_PANEL_SIDE = 640
+
+
+def output_paths(output_json_path: str | os.PathLike) -> dict[str, Path]:
+    """The four output files for 'DIR/NAME.json': NAME.json, NAME.report.json, NAME.convergence.png, NAME.residual.png."""
+    path = Path(output_json_path)
+    stem = path.name[: -len(".json")] if path.name.lower().endswith(".json") else path.name
+    folder = path.parent
+    return {
+        "parameters": folder / f"{stem}.json",
+        "report": folder / f"{stem}.report.json",
+        "convergence": folder / f"{stem}.convergence.png",
+        "residual": folder / f"{stem}.residual.png",
+    }
+
+
+def write_fit_outputs(output_json_path, result, samples, photo=None, *, photo_image=None) -> dict[str, Path]:
+    """Write the parameters, the report and the two pictures of a fit (module text); returns their paths.
+
+    `samples` must be the samples that were fitted (same order: the report pairs them with
+    `result.model_values_final`). `photo_image` (optional): the photograph, an (H, W, 3)
+    linear array or a `render.image_io.LoadedImage`, for the observed-photo panel.
+    """
+    paths = output_paths(output_json_path)
+    result.parameters.save(paths["parameters"])
+    report = fit_report(result, samples)
+    report["outputs"] = {name: path.name for name, path in paths.items()}
+    write_text_atomic(paths["report"], json.dumps(_json_safe(report), indent=2) + "\n")
+    _save_figure(plot_convergence(result), paths["convergence"])
+    _save_figure(plot_residuals(result, samples, photo, photo_image), paths["residual"])
+    return paths
+
+
+# ----------------------------------------------------------------------------------------------
+# The report
+
+
+def fit_report(result, samples) -> dict[str, Any]:
+    """The report as a JSON-ready dict (module text)."""
+    parameters = result.parameters
+    report: dict[str, Any] = {
+        "format": "atmos-warp fit report",
+        "converged": bool(result.converged),
+        "message": result.message,
+        "loss_initial": result.loss_initial,
+        "loss_final": result.loss_final,
+        "loss_definition": result.loss_definition,
+        "rel_rms_initial": result.rel_rms_initial,
+        "rel_rms_final": result.rel_rms_final,
+        "steps": result.steps,
+        "coarse_steps": result.coarse_steps,
+        "wall_s": result.wall_s,
+        "free": list(result.free),
+        "initial_values": result.initial_values,
+        "fitted_values": result.fitted_values,
+        "std_error": result.std_error,
+        "std_error_method": result.std_error_method,
+        "residual_sigma_log_ratio": result.residual_sigma,
+        "relative_exposure": result.relative,
+        "white_balance": result.white_balance,
+        "groups": result.group_ids,
+        "exposure_initial": result.exposure_initial,
+        "exposure_final": result.exposure_final,
+        "channels": list(samples.channels),
+        "model_wavelengths_nm": list(parameters.wavelengths_nm),
+        "conversion_method": result.conversion_method,
+        "sizes": result.sizes,
+        "coarse_sizes": result.coarse_sizes,
+        "orders": result.orders,
+        "n_samples": result.n_samples,
+        "n_unusable_values": result.n_unusable_values,
+        "timings_s": result.timings_s,
+        "evaluations": result.evaluations,
+        "history": result.history,
+        "history_stage": result.history_stage,
+    }
+    report.update(physical_summary(parameters, result.free))
+    if result.initial_parameters is not None:
+        initial = physical_summary(result.initial_parameters, result.free)
+        report["initial_aerosol_optical_depth_550nm"] = initial["aerosol_optical_depth_550nm"]
+    return report
+
+
+def _interpolate_power_law(wavelengths: np.ndarray, values: np.ndarray, at: float) -> tuple[float, str]:
+    """values at `at` nm: exact if it is a wavelength, else log-log interpolation (or the only value)."""
+    close = np.flatnonzero(np.abs(wavelengths - at) < 1e-6)
+    if close.size:
+        return float(values[close[0]]), "exact"
+    if wavelengths.size == 1 or np.any(values <= 0):
+        return float(np.interp(at, np.sort(wavelengths), values[np.argsort(wavelengths)])), "linear interpolation"
+    order = np.argsort(wavelengths)
+    log_x, log_v = np.log(wavelengths[order]), np.log(values[order])
+    slope, intercept = np.polyfit(log_x, log_v, 1) if at < wavelengths.min() or at > wavelengths.max() else (None, None)
+    if slope is not None:
+        return float(np.exp(intercept + slope * math.log(at))), "power-law extrapolation"
+    return float(np.exp(np.interp(math.log(at), log_x, log_v))), "log-log interpolation"
+
+
+def physical_summary(parameters: AtmosphereParameters, free=()) -> dict[str, Any]:
+    """Aerosol and Rayleigh optical depths at 550 nm, Angstrom exponent, single-scattering albedo."""
+    wavelengths = parameters.array("wavelengths_nm")
+    extinction = parameters.array("mie_extinction_per_m")
+    extinction_550, how = _interpolate_power_law(wavelengths, extinction, 550.0)
+    rayleigh_550, _ = _interpolate_power_law(wavelengths, parameters.array("rayleigh_scattering_per_m"), 550.0)
+    summary: dict[str, Any] = {
+        "aerosol_optical_depth_550nm": extinction_550 * parameters.mie_scale_height_m,
+        "aerosol_optical_depth_550nm_method": f"mie_extinction_per_m ({how} at 550 nm) x mie_scale_height_m",
+        "rayleigh_optical_depth_550nm": rayleigh_550 * parameters.rayleigh_scale_height_m,
+        "mie_single_scattering_albedo": [
+            float(s / e) if e > 0 else None for s, e in zip(parameters.mie_scattering_per_m, parameters.mie_extinction_per_m)
+        ],
+    }
+    free_names = set(free)
+    per_wavelength_mie = bool(free_names & {"mie_extinction_per_m[*]", "mie_scattering_per_m[*]"})
+    if wavelengths.size >= 2 and np.all(extinction > 0):
+        slope = np.polyfit(np.log(wavelengths), np.log(extinction), 1)[0]
+        summary["angstrom_exponent"] = float(-slope)
+        summary["angstrom_note"] = (
+            "fitted: a per-wavelength Mie key was free" if per_wavelength_mie
+            else "not fitted: the Mie extinction kept the initial spectral shape (free mie_extinction_per_m[*] to fit it)"
+        )
+    else:
+        summary["angstrom_exponent"] = None
+        summary["angstrom_note"] = "needs at least two wavelengths"
+    return summary
+
+
+def _json_safe(value):
+    """NaN and infinities become null (strict JSON); numpy numbers and arrays become Python ones."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+# ----------------------------------------------------------------------------------------------
+# The pictures
+
+
+def _save_figure(figure, path: Path) -> None:
+    with atomic_output(path, suffix=".png") as temporary:
+        figure.savefig(temporary, format="png", dpi=110)
+    plt.close(figure)
+
+
+def plot_convergence(result):
+    """The loss after every step, log scale, coloured by stage."""
+    figure, axes = plt.subplots(figsize=(7, 4.2))
+    history = np.asarray(result.history, dtype=np.float64)
+    stages = list(result.history_stage) or ["final"] * history.size
+    steps = np.arange(1, history.size + 1)
+    for stage in dict.fromkeys(stages):
+        chosen = np.array([s == stage for s in stages])
+        positive = chosen & (history > 0) & np.isfinite(history)
+        axes.plot(steps[positive], history[positive], "o-", ms=3, lw=1, color=STAGE_COLOURS.get(stage, "k"),
+                  label={"coarse": f"coarse tables ({result.coarse_sizes})",
+                         "corrected": "corrected coarse (fine loss per round)",
+                         "final": f"final tables ({result.sizes})"}.get(stage, stage))
+    if history.size and np.any(history > 0):
+        axes.set_yscale("log")
+    axes.set_xlabel("solver step")
+    axes.set_ylabel("loss")
+    status = "converged" if result.converged else "NOT converged"
+    axes.set_title(f"{status}: loss {result.loss_initial:.4g} -> {result.loss_final:.4g}, {result.wall_s:.0f} s", fontsize=10)
+    axes.grid(True, which="both", alpha=0.3)
+    if history.size:
+        axes.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def _channel_colours(channels) -> list:
+    if tuple(channels) == ("R", "G", "B"):
+        return ["tab:red", "tab:green", "tab:blue"]
+    wavelengths = []
+    for name in channels:
+        try:
+            wavelengths.append(float(name.split("_", 1)[1]))
+        except (IndexError, ValueError):
+            wavelengths.append(550.0)
+    colormap = plt.get_cmap("turbo")
+    return [colormap(np.clip((w - 380.0) / (720.0 - 380.0), 0.0, 1.0)) for w in wavelengths]
+
+
+def plot_residuals(result, samples, photo=None, photo_image=None):
+    """Observed vs fitted and relative differences against view zenith and azimuth (+ photo panels)."""
+    observed = np.asarray(samples.values, dtype=np.float64)
+    fitted = np.asarray(result.model_values_final, dtype=np.float64)
+    initial = np.asarray(result.model_values_initial, dtype=np.float64) if result.model_values_initial is not None else None
+    if fitted.shape != observed.shape:
+        raise ValueError(f"the samples have shape {observed.shape} but the fit's model values {fitted.shape}: pass the fitted samples")
+    has_photo = photo is not None and getattr(photo, "sample_pixels", None) is not None and getattr(photo, "sky_mask", None) is not None
+    rows = 3 if has_photo else 2
+    figure = plt.figure(figsize=(12, 4.0 * rows))
+    grid = figure.add_gridspec(rows, 6)
+    colours = _channel_colours(samples.channels)
+    angles = {"view zenith (deg)": np.asarray(samples.view_zenith_deg), "azimuth from the sun (deg)": np.asarray(samples.azimuth_deg)}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        relative_final = fitted / observed - 1.0
+        relative_initial = initial / observed - 1.0 if initial is not None else None
+    for column, (label, angle) in enumerate(angles.items()):
+        top = figure.add_subplot(grid[0, 3 * column : 3 * column + 3])
+        bottom = figure.add_subplot(grid[1, 3 * column : 3 * column + 3])
+        for channel, colour in enumerate(colours):
+            name = samples.channels[channel]
+            top.scatter(angle, observed[:, channel], s=6, color=colour, alpha=0.5, label=f"{name} observed")
+            top.scatter(angle, fitted[:, channel], s=10, marker="x", lw=0.7, color=colour, label=f"{name} fitted")
+            if relative_initial is not None:
+                bottom.scatter(angle, relative_initial[:, channel], s=4, color="0.75", alpha=0.5,
+                               label="initial" if channel == 0 else None)
+            bottom.scatter(angle, relative_final[:, channel], s=6, color=colour, alpha=0.7, label=f"{name} fitted")
+        positive = observed[observed > 0]
+        if positive.size:
+            top.set_yscale("log")
+        top.set_xlabel(label)
+        top.set_ylabel("radiance" if not samples.is_rgb else "linear sRGB")
+        bottom.axhline(0.0, color="k", lw=0.7)
+        bottom.set_xlabel(label)
+        bottom.set_ylabel("(fitted - observed) / observed")
+        finite = relative_final[np.isfinite(relative_final)]
+        limit = max(0.05, float(np.percentile(np.abs(finite), 99))) if finite.size else 0.5
+        bottom.set_ylim(-1.5 * limit, 1.5 * limit)
+        for axes in (top, bottom):
+            axes.grid(True, alpha=0.3)
+        if column == 1:
+            top.legend(fontsize=7, ncol=2, loc="best")
+            bottom.legend(fontsize=7, ncol=2, loc="best")
+    rms = ", ".join(f"{k} {100 * v:.1f}%" for k, v in result.rel_rms_final.items())
+    figure.suptitle(f"relative RMS after the fit: {rms}", fontsize=10)
+    if has_photo:
+        _photo_panels(figure, grid, samples, photo, photo_image, observed, fitted)
+    figure.tight_layout()
+    return figure
+
+
+def _nearest_fill(shape: tuple[int, int], pixels: np.ndarray, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """An (H, W, k) image with each pixel of `mask` given the value of its nearest sample pixel (NaN elsewhere)."""
+    from scipy import ndimage
+
+    height, width = shape
+    holder = np.ones(shape, dtype=bool)
+    index = np.full(shape, -1, dtype=np.int64)
+    cols = np.clip(np.asarray(pixels[:, 0], dtype=np.int64), 0, width - 1)
+    rows = np.clip(np.asarray(pixels[:, 1], dtype=np.int64), 0, height - 1)
+    holder[rows, cols] = False
+    index[rows, cols] = np.arange(len(values))
+    _, (near_rows, near_cols) = ndimage.distance_transform_edt(holder, return_indices=True)
+    filled = values[index[near_rows, near_cols]]
+    filled = np.where(mask[..., None], filled, np.nan)
+    return filled
+
+
+def _display(rgb: np.ndarray, exposure: float) -> np.ndarray:
+    shown = srgb_encode(np.clip(np.nan_to_num(rgb * exposure, nan=0.0), 0.0, 1.0))
+    return np.clip(shown, 0.0, 1.0)
+
+
+def _photo_panels(figure, grid, samples, photo, photo_image, observed, fitted) -> None:
+    """Observed photo, model at the sample pixels, relative difference in luminance (nearest-neighbour spread)."""
+    mask = np.asarray(photo.sky_mask, dtype=bool)
+    height, width = mask.shape
+    step = max(1, int(math.ceil(max(height, width) / IMAGE_PANEL_SIDE)))
+    pixels = np.asarray(photo.sample_pixels, dtype=np.float64).reshape(-1, 2)
+    small_mask = mask[::step, ::step]
+    small_pixels = pixels / step
+    shape = small_mask.shape
+    colours_observed = observed if samples.is_rgb else np.repeat(observed.mean(axis=1, keepdims=True), 3, axis=1)
+    colours_fitted = fitted if samples.is_rgb else np.repeat(fitted.mean(axis=1, keepdims=True), 3, axis=1)
+    luminance_observed = colours_observed @ LINEAR_SRGB_LUMINANCE_WEIGHTS
+    exposure = 0.9 / max(float(np.percentile(luminance_observed[luminance_observed > 0], 99)) if np.any(luminance_observed > 0) else 1.0, 1e-30)
+    if photo_image is not None:
+        image = np.asarray(getattr(photo_image, "rgb", photo_image), dtype=np.float64)[::step, ::step, :3]
+        observed_panel = _display(image, exposure)
+        observed_title = "observed photo"
+    else:
+        observed_panel = _display(_nearest_fill(shape, small_pixels, colours_observed, small_mask), exposure)
+        observed_title = "observed (samples, nearest)"
+    model_panel = _display(_nearest_fill(shape, small_pixels, colours_fitted, small_mask), exposure)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        difference = (colours_fitted @ LINEAR_SRGB_LUMINANCE_WEIGHTS) / luminance_observed - 1.0
+    difference_panel = _nearest_fill(shape, small_pixels, difference[:, None], small_mask)[..., 0]
+    finite = difference[np.isfinite(difference)]
+    limit = max(0.05, float(np.percentile(np.abs(finite), 98))) if finite.size else 0.2
+    for column, (panel, title) in enumerate(((observed_panel, observed_title), (model_panel, "fitted model (at samples, nearest)"))):
+        axes = figure.add_subplot(grid[2, 2 * column : 2 * column + 2])
+        axes.imshow(panel, interpolation="nearest")
+        axes.scatter(small_pixels[:, 0], small_pixels[:, 1], s=1, color="lime", alpha=0.4)
+        axes.set_title(title, fontsize=9)
+        axes.axis("off")
+    axes = figure.add_subplot(grid[2, 4:6])
+    shown = axes.imshow(difference_panel, cmap="RdBu_r", vmin=-limit, vmax=limit, interpolation="nearest")
+    axes.set_title("(fitted - observed) / observed, luminance", fontsize=9)
+    axes.axis("off")
+    figure.colorbar(shown, ax=axes, fraction=0.046, pad=0.04)
