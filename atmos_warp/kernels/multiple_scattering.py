@@ -40,7 +40,7 @@ from .phase import mie_phase, rayleigh_phase
 from .precision import GROUND_ALBEDO, MIE_PHASE_G, MIE_SCATTERING, PI, RAYLEIGH_SCATTERING, real, vec2r, vec3r
 from .profiles import mie_density, rayleigh_density
 from .scattering_lookup import irradiance, scattering
-from .transmittance import transmittance_along_ray
+from .transmittance import transmittance_along_ray, transmittance_along_ray_from_viewer, viewer_transmittance_to_top
 
 
 @wp.kernel
@@ -215,6 +215,7 @@ def multiple_scattering_integral(
     ground: bool,
 ) -> vec3r:
     dx = distance_to_nearest_atmosphere_boundary(atmosphere, r, mu, ground) / real(intervals)
+    viewer = viewer_transmittance_to_top(atmosphere, transmittance, r, mu, ground)
     total = vec3r(real(0.0), real(0.0), real(0.0))
     for i in range(intervals + 1):
         d_i = real(i) * dx
@@ -226,7 +227,7 @@ def multiple_scattering_integral(
             weight = real(0.5)
         total += wp.cw_mul(
             scattering(atmosphere, density, r_i, mu_i, mu_s_i, nu, ground),
-            transmittance_along_ray(atmosphere, transmittance, r, mu, d_i, ground),
+            transmittance_along_ray_from_viewer(atmosphere, transmittance, r, mu, d_i, ground, viewer),
         ) * (weight * dx)
     return total
 

@@ -26,7 +26,7 @@ from .geometry import (
 )
 from .precision import MIE_SCATTERING, RAYLEIGH_SCATTERING, SOLAR_IRRADIANCE, real, vec3r
 from .profiles import mie_density, rayleigh_density
-from .transmittance import transmittance_along_ray, transmittance_to_sun
+from .transmittance import transmittance_along_ray_from_viewer, transmittance_to_sun, viewer_transmittance_to_top
 
 
 # Row 0: Rayleigh, row 1: Mie (a matrix rather than a struct: Warp differentiates it plainly).
@@ -47,6 +47,7 @@ def single_scattering_integrals(
 ) -> RayleighAndMie:
     """The two ray integrals (in m) of T(x, x_d) T_sun(x_d) rho(x_d), before E_sun and beta."""
     dx = distance_to_nearest_atmosphere_boundary(atmosphere, r, mu, ground) / real(intervals)
+    viewer = viewer_transmittance_to_top(atmosphere, transmittance, r, mu, ground)
     sum_rayleigh = vec3r(real(0.0), real(0.0), real(0.0))
     sum_mie = vec3r(real(0.0), real(0.0), real(0.0))
     for i in range(intervals + 1):
@@ -58,7 +59,7 @@ def single_scattering_integrals(
         if i == 0 or i == intervals:
             weight = real(0.5)
         path = wp.cw_mul(
-            transmittance_along_ray(atmosphere, transmittance, r, mu, d_i, ground),
+            transmittance_along_ray_from_viewer(atmosphere, transmittance, r, mu, d_i, ground, viewer),
             transmittance_to_sun(atmosphere, transmittance, r_d, mu_s_d),
         ) * (weight * dx)
         sum_rayleigh += path * rayleigh_density(scalars, altitude)

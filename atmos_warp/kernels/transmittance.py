@@ -100,28 +100,38 @@ def transmittance_to_top_atmosphere_boundary(
 
 
 @wp.func
-def transmittance_along_ray(
-    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool
+def viewer_transmittance_to_top(atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, ground: bool) -> vec3r:
+    """The viewer's end of GetTransmittance: T(r, mu), or T(r, -mu) for a ray that hits the ground."""
+    if ground:
+        return transmittance_to_top_atmosphere_boundary(atmosphere, table, r, -mu)
+    return transmittance_to_top_atmosphere_boundary(atmosphere, table, r, mu)
+
+
+@wp.func
+def transmittance_along_ray_from_viewer(
+    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool, viewer: vec3r
 ) -> vec3r:
-    """T between the point (r, mu) and the point at distance d along the ray (GetTransmittance)."""
+    """T between the point (r, mu) and the point at distance d along the ray (GetTransmittance).
+
+    A ratio of two lookups: T(r, mu) / T(r_d, mu_d), or T(r_d, -mu_d) / T(r, -mu) for a ray that
+    hits the ground (along the opposite ray, which reaches the top). `viewer` is the viewer's
+    lookup, `viewer_transmittance_to_top(r, mu, ground)`: integrals along one ray compute it once.
+    """
     r_d = radius_along_ray(atmosphere, r, mu, d)
     mu_d = clamp_cosine((r * mu + d) / r_d)
     one = vec3r(real(1.0), real(1.0), real(1.0))
     if ground:
-        return wp.min(
-            wp.cw_div(
-                transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, -mu_d),
-                transmittance_to_top_atmosphere_boundary(atmosphere, table, r, -mu),
-            ),
-            one,
-        )
-    return wp.min(
-        wp.cw_div(
-            transmittance_to_top_atmosphere_boundary(atmosphere, table, r, mu),
-            transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, mu_d),
-        ),
-        one,
-    )
+        return wp.min(wp.cw_div(transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, -mu_d), viewer), one)
+    return wp.min(wp.cw_div(viewer, transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, mu_d)), one)
+
+
+@wp.func
+def transmittance_along_ray(
+    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool
+) -> vec3r:
+    """T between the point (r, mu) and the point at distance d along the ray (GetTransmittance)."""
+    viewer = viewer_transmittance_to_top(atmosphere, table, r, mu, ground)
+    return transmittance_along_ray_from_viewer(atmosphere, table, r, mu, d, ground, viewer)
 
 
 @wp.func
