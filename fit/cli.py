@@ -106,7 +106,6 @@ def command_fit(args: argparse.Namespace) -> None:
         raise OptionError("-o FITTED.json is required (or --evaluate to print the loss and gradient)")
     if args.output is not None:
         ensure_writable_folder(args.output)
-    initial: AtmosphereParameters = load_parameters(args)
     free = [name.strip() for name in args.free.split(",") if name.strip()]
     relative = args.relative or bool(args.photo)
     if args.photo:
@@ -118,6 +117,13 @@ def command_fit(args: argparse.Namespace) -> None:
 
         samples = concatenate([read_samples_csv(path, group=index) for index, path in enumerate(args.samples)])
         photos = []
+    if args.params is None and args.preset is None and samples.wavelengths_nm is not None:
+        from atmos_warp.parameters import earth
+
+        # Spectral samples: start from the Earth at exactly their wavelengths.
+        initial: AtmosphereParameters = earth(samples.wavelengths_nm)
+    else:
+        initial = load_parameters(args)
     _check_sun_within_tables(samples, initial)
     from .solve import evaluate_loss_and_gradient, fit_atmosphere
 

@@ -76,6 +76,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import os
 import re
 import threading
 import time
@@ -362,6 +363,36 @@ class ParameterTransform:
                 out["mie_extinction_per_m"] = jnp.asarray(scattering0) + jnp.asarray(extinction0 - scattering0) * jnp.exp(shift_e)
         return out
 
+    def pinned_at_bounds(self, theta, gradient, margin: float = 1e-3) -> np.ndarray:
+        """Which entries of theta sit at a bound of their map with the loss pushing them further out.
+
+        The logistic and tanh maps (albedo, Mie single-scattering albedo, g) never reach their
+        bounds, so an optimum on a bound (a ground albedo of 0, say) is approached slowly
+        along theta -> -inf. Entries within `margin` of a bound whose gradient points outward
+        are that case: an active constraint, to be left out of convergence tests.
+        """
+        theta = np.asarray(theta, dtype=np.float64)
+        gradient = np.asarray(gradient, dtype=np.float64)
+        pinned = np.zeros(theta.size, dtype=bool)
+        values = {key: np.atleast_1d(np.asarray(v)) for key, v in self.values(jnp.asarray(theta)).items()}
+        for slot in self.slots:
+            key = slot.parameter.key
+            if key == "ground_albedo":
+                unit = values[key]
+            elif key == "mie_scattering_per_m":
+                unit = values[key] / np.maximum(values["mie_extinction_per_m"], 1e-300)
+            elif key == "mie_phase_g":
+                unit = 0.5 * (values[key] / PHASE_G_LIMIT + 1.0)
+            else:
+                continue
+            for index in range(slot.size):
+                entry = slot.start + index
+                value = unit if slot.size == 1 else unit[index : index + 1]
+                low = np.all(value < margin) and gradient[entry] > 0
+                high = np.all(value > 1.0 - margin) and gradient[entry] < 0
+                pinned[entry] = bool(low or high)
+        return pinned
+
     def parameters(self, theta) -> AtmosphereParameters:
         """The full `AtmosphereParameters` at theta (numpy; validated)."""
         return replace_values(self.initial, {key: np.asarray(value) for key, value in self.values(jnp.asarray(theta)).items()})
@@ -561,12 +592,8 @@ class WarpSkyRadiance:
 def available_cores() -> int:
     """The CPU cores this process may use."""
     try:
-        import os
-
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # pragma: no cover - not Linux
-        import os
-
         return max(1, os.cpu_count() or 1)
 
 
@@ -686,6 +713,21 @@ def _wavelength_of_channel(name: str) -> float:
     return float(match.group(1))
 
 
+def check_identifiable(free: Sequence[FreeParameter], relative: bool, white_balance: bool) -> None:
+    """Refuse free parameters that an unknown exposure makes unidentifiable (OptionError).
+
+    With relative=True one multiplier on the solar irradiance is exactly the exposure; with a
+    white balance too, any solar irradiance is. (`evaluate_loss_and_gradient` does not refuse
+    them: their derivatives are well defined, just zero.)
+    """
+    for parameter in free:
+        if parameter.key == "solar_irradiance_w_m2_nm" and relative and (white_balance or not parameter.per_wavelength_values):
+            raise OptionError(
+                f"free parameter {parameter.name} cannot be fitted with an unknown exposure (relative=True"
+                f"{', white_balance' if white_balance else ''}): the exposure absorbs it"
+            )
+
+
 def soft_l1(residuals, scale: float | None):
     """rho(r) = 2 s^2 (sqrt(1 + (r/s)^2) - 1): r^2 for small r, 2 s |r| for large; r^2 if scale is None."""
     if scale is None:
@@ -737,9 +779,9 @@ class SkyModel:
         self.sizes = sizes
         self.orders = orders
         self.precision = precision
-        free = tuple(free) if not isinstance(free, str) else (free,)
-        self.free = free if all(isinstance(f, FreeParameter) for f in free) else parse_free_parameters(free)
-        self._check_degeneracies()
+        if isinstance(free, str) or not all(isinstance(f, FreeParameter) for f in free):
+            free = parse_free_parameters(free)
+        self.free = tuple(free)
 
         if obs.is_rgb:
             wavelengths = initial.wavelengths_nm if model_wavelengths_nm is None else model_wavelengths_nm
@@ -766,16 +808,6 @@ class SkyModel:
         self._group_index = jnp.asarray(obs.group_index)
         self._colour_matrix = jnp.asarray(self.colour_matrix)
         self._loss_normalisation = float(obs.weights.sum())
-
-    def _check_degeneracies(self) -> None:
-        keys = {p.key: p for p in self.free}
-        if self.relative and "solar_irradiance_w_m2_nm" in keys:
-            parameter = keys["solar_irradiance_w_m2_nm"]
-            if not parameter.per_wavelength_values or self.white_balance:
-                raise OptionError(
-                    f"free parameter {parameter.name} cannot be fitted with an unknown exposure (relative=True"
-                    f"{', white_balance' if self.white_balance else ''}): the exposure absorbs it"
-                )
 
     def at_sizes(self, sizes) -> "SkyModel":
         """The same model (samples, free parameters, options) on tables of another size."""

@@ -1,41 +1,66 @@
 """Fitting an atmosphere to sky samples: BFGS on the loss of fit/model.py, with honest reporting.
 
-`fit_atmosphere` minimises `SkyModel.loss` over the free parameters with optimistix's BFGS, one
-step at a time (so that every step can be reported and checked). Each accepted step costs one
-forward precomputation and one backward (tape) pass; a step the line search rejects costs a
-forward only. Forward-mode AD does not exist through the Warp layer, so a least-squares solver
-(which would need one backward pass per residual for its Jacobian) is not used.
+`fit_atmosphere` minimises `SkyModel.loss` over the free parameters with optimistix's BFGS,
+stepped by hand (`solver.init` / `solver.step` / `solver.terminate`), so that every step is
+reported and checked. An accepted step costs one forward precomputation and one backward
+(tape) pass, a rejected one a forward only. Forward-mode AD does not exist through the Warp
+layer, so no least-squares solver (one backward pass per residual for its Jacobian) is used.
 
-The fit runs in two stages, because a precomputation on 'tiny' tables costs about 1/20 of one
-on 'small' ones:
+**Two stages.** A precomputation on 'tiny' tables costs about 1/25 of one on 'small' ones
+(forward 0.03 s vs 0.7 s, backward 0.15-0.25 s vs 3.3 s on this machine), but their lookups
+are biased by several percent, enough to move the optimum far (H_M 2100 m instead of 1600 m
+in the recovery test). So:
 
-1. **Coarse stage** (`coarse_sizes`, default 'tiny'): BFGS from the initial parameters on
-   the coarse tables, to get near the optimum cheaply;
-2. **Final stage** (`sizes`): BFGS from there on the requested tables, until optimistix's
-   Cauchy criterion (step in the preconditioned coordinates below `atol + rtol |y|`, loss
-   change below `atol + rtol |f|`, loss normalised to 1 at the stage's start) holds. Only
-   this stage decides `converged`, so the answer is the optimum on the requested tables.
+1. **Corrected coarse rounds** (`coarse_sizes`, default 'tiny'): BFGS on the coarse tables
+   whose radiance is multiplied by the ratio fine / coarse radiance at the round's start
+   (one fine forward per round). At the start of a round the corrected model equals the
+   fine one, and its bias elsewhere is only the change of that ratio. A round is kept if it
+   lowers the fine loss; rounds stop when one gains less than 1 in chi^2 units
+   (N delta_loss / loss, N = the residual count) or after 6. Such rounds converge to a point
+   near, but not at, the fine optimum (their derivatives are the coarse tables').
+2. **Final stage** (`sizes`): BFGS on the requested tables from there, until either
+   optimistix's Cauchy criterion holds (step in the preconditioned coordinates below
+   `atol + rtol |y|` and loss change below `atol + rtol |f|`, loss normalised to 1 at the
+   stage's start), or the loss reduction that Newton's method still predicts is below
+   `chi2_tolerance` (0.01) in chi^2 units, i.e. the parameters are within about
+   sqrt(2 x 0.01) = 0.14 standard errors of the optimum. That prediction uses the projected
+   Gauss-Newton matrix below, a lower bound of the curvature, so it errs on the high side;
+   parameters pinned at a bound of their map (an albedo fitted to 0) are left out of it, as
+   an active set. Only this stage decides `converged`: the answer is the optimum on the
+   requested tables, checked with their exact gradients.
 
-Each stage is preconditioned: its coordinates z are theta = theta_start + C^-T z with
-C C^T ~ the loss's Gauss-Newton Hessian at the start (coarse tables, batched rows, see
-below; regularised so a unit step moves no parameter by more than about 1 in log units), so
-BFGS starts with a Newton step instead of a gradient step of arbitrary scale.
+**Preconditioning.** Each stage runs in coordinates z with theta = theta_start + M z, where
+M^T H M ~ identity for an estimate H of the loss's Hessian (Gauss-Newton at the start, then
+BFGS's own estimate from round to round, Gauss-Newton again for the final stage), with a
+floor so that a unit step moves no parameter by more than about 1 (log units, logits). BFGS
+then starts with a Newton step instead of a gradient step of arbitrary length.
 
-**Uncertainties** (`std_error`). The Gauss-Newton covariance of the weighted least-squares
-estimate is Cov(theta) = sigma^2 (J^T W J)^-1, with J the (profiled: exposure included)
-Jacobian of the log-ratio residuals and sigma^2 the residual variance per unit weight
-(weights normalised to mean 1, N - P - E degrees of freedom, E = the exposure unknowns). Each
-backward pass gives one product J^T v; exact rows would need one pass per residual. Instead
-the residuals are cut into batches of similar rows: per channel, clusters of similar geometry
-(k-means on cos view zenith, cos scattering angle, cos sun zenith; with an unknown exposure
-the clusters are made within each group, since a whole group's mean profiled row is 0). One
-backward pass per batch B, with cotangent w_i / W_B on its residuals, gives the batch's
-weighted mean row j_B, and J^T W J ~ sum_B W_B j_B j_B^T. This drops only the spread of the
-rows inside each batch, a positive semidefinite term, so the approximation never overstates
-the information: the standard errors are conservative (upper bounds in the matrix sense),
-and exact when rows within a batch agree. Batches run on several cores (one precomputation
-per core, backward passes in parallel threads). The errors are then carried to each key's own
-units by the delta method through the parameter transforms (pure JAX, forward mode).
+**Gauss-Newton from a few backward passes.** The information matrix J^T W J (J the Jacobian
+of the log-ratio residuals, exposure profiled in) needs one backward pass per residual to be
+exact. Batches of residuals (one pass per batch, mean rows) converge slowly: the sensitivity
+patterns have sharp structure near the horizon and around the sun. Instead, the residual
+space is projected on K = 54 (3 channels) smooth, physics-shaped patterns Q: polynomials of
+degree 2 in the view and sun airmass and the cosine of the scattering angle, and the
+Cornette-Shanks log phase function and its analytic g-derivative (with airmass products), per
+channel. One pass per pattern gives J^T W^1/2 Q, and (J^T W^1/2 Q)(Q^T W^1/2 J) is exactly
+J^T W^1/2 P W^1/2 J with P the projector on Q: a lower bound of J^T W J (errors come out
+conservative), exact when the sensitivities lie in span Q. On the recovery set of
+tests/test_fit.py (2307 residuals), against the exact per-residual matrix, the standard
+errors it gives are 1.01 to 1.06 times the exact ones (mean-row batches: 2-5 times with 36
+batches, 1.1-1.8 times with 198). The passes run on the coarse tables' tape, with the fine /
+coarse radiance ratio applied, by default (`std_error_tables='coarse'`): 54 passes cost about
+5 s there instead of 90 s; 'final' uses the requested tables. Passes run on all cores (one
+precomputation per core, backward passes in parallel threads).
+
+**Standard errors** (`std_error`): Cov(theta) = sigma^2 (J^T W Psi J)^-1 with the robust loss's
+curvature weights Psi = rho''(r)/2 (IRLS; Psi = 1 for residuals well below the soft-L1 scale,
+so this is the plain weighted least-squares covariance unless there are outliers), sigma^2 =
+sum w Psi r^2 / (N - P - E) with the weights normalised to mean 1 (E = the exposure
+unknowns). The final stage's matrix is reused when the stage moved by less than 25 in chi^2
+units (5 standard errors), else new passes are made at the optimum. The inverse is taken after Jacobi scaling, so
+a parameter whose map saturates (an albedo fitted to ~0) still gets a finite error in its own
+units; parameters along an exactly degenerate direction get inf. The errors are carried to
+each key's units by the delta method through the transforms (pure JAX, forward mode).
 """
 
 from __future__ import annotations
@@ -58,10 +83,8 @@ from .model import (
     DEFAULT_FREE,
     DEFAULT_ROBUST_SCALE,
     FitError,
-    FreeParameter,
-    Observations,
     SkyModel,
-    available_cores,
+    check_identifiable,
     parse_free_parameters,
     prepare_observations,
     soft_l1_curvature,
@@ -78,16 +101,14 @@ STATIONARY_STEPS = 4
 #: The coarse stage stops at these looser tolerances (it only has to get near the optimum).
 COARSE_TOLERANCE = 1e-3
 COARSE_STATIONARY_RTOL = 1e-5
-COARSE_CHI2_TOLERANCE = 0.1
+COARSE_CHI2_TOLERANCE = 0.0  # off: BFGS's inherited Hessian makes the prediction unreliable there
 COARSE_MAX_REJECTIONS = 8
 #: At most this many rounds of the output-corrected coarse model ...
 MAX_CORRECTION_ROUNDS = 6
 #: ... stopping when a round improves the fine loss by less than this, in chi^2 units (N dL / L).
 CORRECTION_CHI2_GAIN = 1.0
-#: First-order rounds stop when a round gains less than this (chi^2 units).
-FIRST_ORDER_CHI2_GAIN = 0.1
-#: The proximal weight of the first-order rounds, times the loss: moving theta by 1 costs 5 % of it.
-PROXIMAL_WEIGHT = 0.1
+#: The standard errors reuse the final stage's Gauss-Newton matrix within this chi^2 distance.
+REUSE_CHI2_DISTANCE = 25.0
 #: The final stage's default chi^2 tolerance (see `_BFGSStage.run`).
 DEFAULT_CHI2_TOLERANCE = 0.01
 
@@ -174,7 +195,7 @@ def _standardised(values: np.ndarray) -> np.ndarray:
     return (values - values.mean()) / spread if spread > 0 else np.zeros_like(values)
 
 
-def probe_basis(model: SkyModel, theta: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+def probe_basis(model: SkyModel, theta: np.ndarray, weights: np.ndarray | None = None, lean: bool = False) -> np.ndarray:
     """An orthonormal basis Q (N_used, K) of smooth sensitivity patterns over the usable residuals (module text).
 
     Per sample: degree-2 polynomials in the view airmass x_v = 0.15 / (max(mu, 0) + 0.15), the
@@ -183,6 +204,8 @@ def probe_basis(model: SkyModel, theta: np.ndarray, weights: np.ndarray | None =
     sensitivity concentrates. Times a channel basis: one-hot for up to 6 channels or when a
     per-wavelength key is fitted per wavelength, else Legendre polynomials in wavelength of
     degree <= 3. The columns are weighted by sqrt(w) and orthonormalised (dependent ones dropped).
+    `lean=True` keeps only 1, x_v, cos gamma, x_s, the log phase and its g-derivative (6 per
+    channel): enough for a first preconditioner.
     """
     obs = model.observations
     _, mu, mu_s, nu = model.geometry
@@ -191,12 +214,14 @@ def probe_basis(model: SkyModel, theta: np.ndarray, weights: np.ndarray | None =
     features = [view_airmass, nu, sun_airmass]
     columns = [np.ones(obs.n_samples)]
     columns += features
-    columns += [features[i] * features[j] for i in range(3) for j in range(i, 3)]
     g = float(np.asarray(model.values(jnp.asarray(theta)).get("mie_phase_g", model.initial.mie_phase_g)))
     log_phase, derivative = _cornette_shanks_log_phase_and_g_derivative(nu, g)
     log_phase, derivative = _standardised(log_phase), _standardised(derivative)
-    columns += [log_phase, derivative, log_phase * view_airmass, derivative * view_airmass,
-                log_phase * sun_airmass, derivative * sun_airmass, log_phase**2, derivative**2]
+    columns += [log_phase, derivative]
+    if not lean:
+        columns += [features[i] * features[j] for i in range(3) for j in range(i, 3)]
+        columns += [log_phase * view_airmass, derivative * view_airmass, log_phase * sun_airmass,
+                    derivative * sun_airmass, log_phase**2, derivative**2]
     sample_basis = np.stack(columns, axis=1)  # (n, m)
     channels = obs.n_channels
     per_wavelength = any(p.per_wavelength_values for p in model.free)
@@ -210,12 +235,14 @@ def probe_basis(model: SkyModel, theta: np.ndarray, weights: np.ndarray | None =
     used = obs.usable.reshape(-1)
     weights = obs.weights if weights is None else weights
     weighted = basis[used] * np.sqrt(weights.reshape(-1)[used])[:, None]
-    q, singular, _ = np.linalg.svd(weighted, full_matrices=False)
-    return q[:, singular > 1e-9 * singular[0]]
+    # Orthonormalise through the small Gram matrix (K x K) rather than an SVD of the tall basis.
+    eigenvalues, vectors = np.linalg.eigh(weighted.T @ weighted)
+    keep = eigenvalues > 1e-12 * max(eigenvalues.max(), 1e-300)
+    return weighted @ (vectors[:, keep] / np.sqrt(eigenvalues[keep]))
 
 
 def projected_information(model: SkyModel, theta: np.ndarray, jacobian_model: SkyModel | None = None,
-                          threads: int | None = None, curvature: bool = False) -> tuple[np.ndarray, int, float]:
+                          threads: int | None = None, curvature: bool = False, lean: bool = False) -> tuple[np.ndarray, int, float]:
     """J^T W^1/2 Q Q^T W^1/2 J at theta: one backward pass per column of Q = `probe_basis` (module text).
 
     `curvature=True` weighs each residual by w rho''(r)/2 instead of w (IRLS): the robust loss's
@@ -242,7 +269,7 @@ def projected_information(model: SkyModel, theta: np.ndarray, jacobian_model: Sk
         fine_radiance, scale = source_radiance, np.ones_like(source_radiance)
     residuals, residual_vjp = jax.vjp(lambda r: model.residuals_of_radiance(r)[0], jnp.asarray(fine_radiance))
     weights = obs.weights * (soft_l1_curvature(np.asarray(residuals), model.robust_scale) if curvature else 1.0)
-    q = probe_basis(model, theta, weights)
+    q = probe_basis(model, theta, weights, lean)
     used = obs.usable.reshape(-1)
     root_weights = np.sqrt(weights.reshape(-1)[used])
     cotangents = np.zeros((q.shape[1], obs.n_samples * obs.n_channels))
@@ -294,12 +321,14 @@ class _BFGSStage:
 
     def __init__(self, loss_function: Callable[[jax.Array, Any], jax.Array], rtol: float, atol: float, name: str,
                  stationary_rtol: float, explain_failure: Callable[[], str], residual_count: int,
-                 chi2_tolerance: float, max_rejections: int, certify_with_preconditioner: bool = False) -> None:
+                 chi2_tolerance: float, max_rejections: int, certify_with_preconditioner: bool = False,
+                 pinned: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
         self.name = name
         self.residual_count = residual_count
         self.chi2_tolerance = chi2_tolerance
         self.max_rejections = max_rejections
         self.certify_with_preconditioner = certify_with_preconditioner
+        self.pinned = pinned
         self.rtol, self.atol = rtol, atol
         self.stationary_rtol = stationary_rtol
         self.explain_failure = explain_failure
@@ -316,8 +345,13 @@ class _BFGSStage:
         self._terminate = eqx.filter_jit(lambda z, state, args: solver.terminate(objective, z, args, {}, state, frozenset()))
 
     def run(self, theta_start: np.ndarray, extra: Any, loss_hessian: np.ndarray, max_steps: int,
-            on_step: Callable[[float], None] | None) -> _StageResult:
-        """Minimise from theta_start; `loss_hessian` (the loss's Hessian in theta, estimated) preconditions."""
+            on_step: Callable[[float], None] | None, certificate_hessian: np.ndarray | None = None) -> _StageResult:
+        """Minimise from theta_start; `loss_hessian` (the loss's Hessian in theta, estimated) preconditions.
+
+        `certificate_hessian` (default `loss_hessian`) is the one the chi^2 convergence test uses
+        when `certify_with_preconditioner`.
+        """
+        certificate_hessian = loss_hessian if certificate_hessian is None else certificate_hessian
         stage = self.name
         theta_start = np.asarray(theta_start, dtype=np.float64)
         loss_start = float(self.loss(jnp.asarray(theta_start), extra))
@@ -349,20 +383,28 @@ class _BFGSStage:
         if self.certify_with_preconditioner:
             # g_theta = L_start M^-T g_z; the drop 1/2 g^T H^-1 g uses the (unregularised) Hessian given.
             inverse_mapping = np.linalg.inv(mapping_np)
-            certificate = (loss_start * inverse_mapping, np.linalg.pinv(loss_hessian, rcond=1e-12, hermitian=True))
+            certificate = (loss_start * inverse_mapping, None)
 
-        def predicted_chi2_drop(state, loss) -> float:
+        def predicted_chi2_drop(state, loss, z) -> float:
             """N (g^T H^-1 g / 2) / L: the loss reduction a quadratic model still expects, in chi^2 units.
 
             H is the given Hessian when `certify_with_preconditioner` (a Gauss-Newton lower bound of
-            the information, so the prediction errs high), else BFGS's running estimate.
+            the information, so the prediction errs high), else BFGS's running estimate. Entries
+            pinned at a bound of their map (`pinned`) are left out (an active set).
             """
             try:
                 gradient = np.asarray(state.f_info.grad, dtype=np.float64)
                 if certificate is not None:
-                    to_theta, inverse_hessian = certificate
+                    to_theta, _ = certificate
                     gradient_theta = to_theta.T @ gradient
-                    drop = 0.5 * float(gradient_theta @ inverse_hessian @ gradient_theta)
+                    free = np.ones(gradient_theta.size, dtype=bool)
+                    if self.pinned is not None:
+                        free = ~self.pinned(theta_of(z), gradient_theta)
+                    if not free.any():
+                        return 0.0
+                    sub_hessian = certificate_hessian[np.ix_(free, free)]
+                    g_free = gradient_theta[free]
+                    drop = 0.5 * float(g_free @ np.linalg.pinv(sub_hessian, rcond=1e-12, hermitian=True) @ g_free)
                 else:
                     drop = 0.5 * float(gradient @ np.asarray(state.f_info.hessian_inv.mv(jnp.asarray(gradient)))) * loss_start
             except AttributeError:
@@ -397,7 +439,7 @@ class _BFGSStage:
                     return result(z, state, loss, steps, False, f"{stage} stage: optimistix stopped with '{solver_result}' at step {steps}", history)
                 return result(z, state, loss, steps, True, f"{stage} stage converged after {steps} steps (optimistix: "
                               f"step and loss change below atol + rtol)", history)
-            drop = predicted_chi2_drop(state, loss) if rejections == 0 else math.inf
+            drop = predicted_chi2_drop(state, loss, z) if rejections == 0 else math.inf
             if drop < self.chi2_tolerance:
                 return result(z, state, loss, steps, True,
                               f"{stage} stage converged after {steps} steps (the remaining loss reduction predicted by "
@@ -412,7 +454,7 @@ class _BFGSStage:
                     history,
                 )
             if rejections >= self.max_rejections:
-                drop = predicted_chi2_drop(state, loss)
+                drop = predicted_chi2_drop(state, loss, z)
                 if drop < 1.0:
                     return result(z, state, loss, steps, True,
                                   f"{stage} stage converged after {steps} steps (the line search cannot reduce the loss "
@@ -466,13 +508,16 @@ def _standard_errors(model: SkyModel, theta: np.ndarray, jacobian_model: SkyMode
     if dof <= 0:
         return ({name: None for name in names}, float("nan"), 0.0,
                 f"not computed: {count} residuals leave no degrees of freedom for {model.theta_size} parameters")
-    sigma2 = float(np.sum(normalised_weights * summary.residuals**2) / dof)
+    # Robust (IRLS) weights w rho''(r)/2: 1 for residuals well below the soft-L1 scale, so this
+    # is the plain weighted least-squares covariance unless some samples are outliers.
+    curvature = soft_l1_curvature(summary.residuals, model.robust_scale)
+    sigma2 = float(np.sum(normalised_weights * curvature * summary.residuals**2) / dof)
     where = "at the optimum"
     if known is not None:
         matrix, probes, where = known
         seconds = 0.0
     else:
-        matrix, probes, seconds = projected_information(model, theta, jacobian_model, threads)
+        matrix, probes, seconds = projected_information(model, theta, jacobian_model, threads, curvature=True)
     information = matrix * count / obs.weights.sum()
     if not np.all(np.isfinite(information)) or np.linalg.eigvalsh(information).max() <= 0:
         return {name: None for name in names}, math.sqrt(sigma2), seconds, "not computed: the Jacobian is zero or not finite"
@@ -512,7 +557,7 @@ def _standard_errors(model: SkyModel, theta: np.ndarray, jacobian_model: SkyMode
     note = ("; some free parameters are degenerate on these samples: their errors are unbounded (inf)"
             if unconstrained.any() else "")
     method = (
-        f"Gauss-Newton: sigma^2 (J^T W J)^-1, J^T W J projected on {probes} smooth sensitivity patterns (one backward "
+        f"Gauss-Newton: sigma^2 (J^T W Psi J)^-1 (Psi = rho''(r)/2 robust weights), J^T W Psi J projected on {probes} smooth sensitivity patterns (one backward "
         f"pass each: J^T W^1/2 Q Q^T W^1/2 J, a lower bound of the information, so errors are conservative; within 6 % "
         f"of the exact per-residual errors in tests/test_fit.py's recovery set), from {tables}, {where}; "
         f"sigma = {math.sqrt(sigma2):.4g} (log-ratio residuals, {dof} degrees of freedom); delta method to each key's units{note}"
@@ -553,11 +598,22 @@ def fit_atmosphere(
 ) -> FitResult:
     """Fit the free parameters of `initial` to `samples` (module text); never raises for a fit that fails.
 
-    `relative=True`: an unknown exposure per group (photos; `white_balance=True` adds a gain
-    per channel). `progress(step, loss, seconds since the start)` is called after every
-    solver step of both stages. A fit that does not converge, or meets a NaN, returns
-    `converged=False` with the reason in `message` and the best parameters reached; bad inputs
-    (no usable samples, non-finite values, a non-finite loss at the start, bad options) raise
+    * `free`: parameters-JSON keys, ``key[*]`` for one value per wavelength (fit/model.py);
+    * `relative=True`: an unknown exposure per group, solved in closed form (photos);
+      `white_balance=True` adds a gain per channel and group;
+    * `sizes`, `orders`, `precision`: the tables of the answer; `coarse_sizes` (None: no
+      coarse rounds) those of the cheap rounds before;
+    * `max_steps`: BFGS steps of the final stage; `coarse_max_steps`: per coarse round;
+      `rtol`, `atol`: optimistix's Cauchy criterion; `chi2_tolerance`: the Newton-decrement
+      criterion (module text); either one ends the final stage as converged;
+    * `progress(step, loss, seconds since the start)`: after every solver step of every stage
+      (coarse steps report the corrected coarse loss, final steps the loss on `sizes`);
+    * `std_error`, `std_error_tables` ('coarse' or 'final'): the standard errors (module text);
+      `threads`: cores for the backward passes (default: all this process may use).
+
+    A fit that does not converge, or meets a NaN, returns `converged=False` with the reason in
+    `message` and the last good parameters; bad inputs (no usable samples, non-finite values, a
+    non-finite loss at the start, unidentifiable or unknown free parameters, bad options) raise
     FitError / OptionError with a one-line message.
     """
     wall_start = time.perf_counter()
@@ -567,8 +623,13 @@ def fit_atmosphere(
     for name, value in (("rtol", rtol), ("atol", atol)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
             raise OptionError(f"{name} = {value!r} must be a finite number >= 0")
+    if std_error_tables not in ("coarse", "final"):
+        raise OptionError(f"std_error_tables = {std_error_tables!r}; valid values are 'coarse' and 'final'")
+    if not (isinstance(chi2_tolerance, (int, float)) and chi2_tolerance >= 0):
+        raise OptionError(f"chi2_tolerance = {chi2_tolerance!r} must be a number >= 0")
     observations = prepare_observations(samples)
     parsed = parse_free_parameters(free)
+    check_identifiable(parsed, relative, white_balance)
     model = SkyModel(
         None, initial, parsed, relative, white_balance=white_balance, sizes=sizes, orders=orders,
         precision=precision, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
@@ -601,12 +662,14 @@ def fit_atmosphere(
             f"{model.warp.last_error or 'the model gives NaN or infinite radiance there'}"
         )
 
-    # The first stage starts from a Gauss-Newton Hessian (batched rows, see module text): the
-    # loss is sum w rho / S with rho ~ r^2, so its Hessian is about 2 J^T W J / S.
-    tic = time.perf_counter()
-    matrix, _, _ = projected_information(model, theta0, coarse, threads, curvature=True)
-    hessian = 2.0 * matrix / model.loss_normalisation
-    timings["preconditioner_s"] = time.perf_counter() - tic
+    # The first stage starts from a Gauss-Newton Hessian (projected, module text): the loss is
+    # sum w rho / S, so its Hessian is about J^T diag(w rho''/2) J 2 / S.
+    hessian = np.zeros((model.theta_size, model.theta_size))
+    if coarse is not None:  # (without rounds, the final stage's own matrix, at theta0 too, serves)
+        tic = time.perf_counter()
+        matrix, _, _ = projected_information(model, theta0, coarse, threads, curvature=True, lean=True)
+        hessian = 2.0 * matrix / model.loss_normalisation
+        timings["preconditioner_s"] = time.perf_counter() - tic
     theta_start = theta0
     coarse_steps = 0
     corrections = 0
@@ -620,48 +683,32 @@ def fit_atmosphere(
         tic = time.perf_counter()
         best_loss = initial_summary.loss
 
-        def corrected_loss(theta, extra):
-            log_ratio, linear, anchor, proximal = extra
+        def corrected_loss(theta, log_ratio):
             radiance = coarse.radiance_of_values(coarse.values(theta)) * jnp.exp(log_ratio)
-            step = theta - anchor
-            return coarse.loss_of_radiance(radiance) + linear @ step + 0.5 * proximal * (step @ step)
+            return coarse.loss_of_radiance(radiance)
 
         corrected_stage = _BFGSStage(
             corrected_loss, max(rtol, COARSE_TOLERANCE), max(atol, COARSE_TOLERANCE),
             f"corrected coarse ({_size_name(coarse_sizes)})", COARSE_STATIONARY_RTOL, _explainer(coarse),
             residual_count, COARSE_CHI2_TOLERANCE, COARSE_MAX_REJECTIONS,
         )
-        corrected_gradient = jax.jit(jax.grad(corrected_loss))
-        fine_gradient = jax.jit(jax.grad(model.loss))
         on_coarse_step = reporter("coarse")
-        zero = jnp.zeros(model.theta_size)
-        for first_order in (False, True):
-            for _ in range(MAX_CORRECTION_ROUNDS):
-                anchor = jnp.asarray(theta_start)
-                log_ratio = jnp.asarray(_log_radiance_ratio(model, coarse, theta_start))
-                linear, proximal = zero, 0.0
-                if first_order:
-                    # Match the fine loss's gradient at the anchor; the proximal term keeps the
-                    # round bounded along directions the coarse loss does not curve.
-                    linear = fine_gradient(anchor) - corrected_gradient(anchor, (log_ratio, zero, anchor, 0.0))
-                    proximal = PROXIMAL_WEIGHT * best_loss
-                    if not np.all(np.isfinite(np.asarray(linear))):
-                        break
-                extra = (log_ratio, linear, anchor, jnp.asarray(proximal))
-                round_result = corrected_stage.run(theta_start, extra, hessian, coarse_max_steps, on_coarse_step)
-                coarse_steps += round_result.steps
-                if not np.all(np.isfinite(round_result.theta)):
-                    break
-                candidate_loss = float(fine_loss(jnp.asarray(round_result.theta)))
-                if not (math.isfinite(candidate_loss) and candidate_loss < best_loss):
-                    break
-                corrections += 1
-                chi2_gain = residual_count * (best_loss - candidate_loss) / max(candidate_loss, 1e-300)
-                theta_start, best_loss = round_result.theta, candidate_loss
-                hessian = round_result.hessian if round_result.hessian is not None else hessian
-                correction_losses.append(candidate_loss)
-                if chi2_gain < (FIRST_ORDER_CHI2_GAIN if first_order else CORRECTION_CHI2_GAIN):
-                    break
+        for _ in range(MAX_CORRECTION_ROUNDS):
+            log_ratio = jnp.asarray(_log_radiance_ratio(model, coarse, theta_start))
+            round_result = corrected_stage.run(theta_start, log_ratio, hessian, coarse_max_steps, on_coarse_step)
+            coarse_steps += round_result.steps
+            if not np.all(np.isfinite(round_result.theta)):
+                break
+            candidate_loss = float(fine_loss(jnp.asarray(round_result.theta)))
+            if not (math.isfinite(candidate_loss) and candidate_loss < best_loss):
+                break  # the round did not help on the final tables: keep the last point
+            corrections += 1
+            chi2_gain = residual_count * (best_loss - candidate_loss) / max(candidate_loss, 1e-300)
+            theta_start, best_loss = round_result.theta, candidate_loss
+            hessian = round_result.hessian if round_result.hessian is not None else hessian
+            correction_losses.append(candidate_loss)
+            if chi2_gain < CORRECTION_CHI2_GAIN:
+                break
         messages.append(
             f"{corrections} rounds of BFGS on the output-corrected coarse ({_size_name(coarse_sizes)}) tables "
             f"({coarse_steps} steps) took the loss to {best_loss:.6g}"
@@ -673,12 +720,13 @@ def fit_atmosphere(
     tic = time.perf_counter()
     curvature_information, probe_count, _ = projected_information(model, theta_start, coarse, threads, curvature=True)
     timings["final_preconditioner_s"] = time.perf_counter() - tic
-    hessian = 2.0 * curvature_information / model.loss_normalisation
+    # (Preconditioning with BFGS's Hessian from the rounds instead was tried: no fewer steps.)
+    certificate = hessian = 2.0 * curvature_information / model.loss_normalisation
     tic = time.perf_counter()
     final_stage = _BFGSStage(lambda theta, extra: model.loss(theta), rtol, atol, f"final ({_size_name(sizes)})",
                              STATIONARY_RTOL, _explainer(model), residual_count, chi2_tolerance, MAX_CONSECUTIVE_REJECTIONS,
-                             certify_with_preconditioner=True)
-    final = final_stage.run(theta_start, None, hessian, max_steps, reporter("final"))
+                             certify_with_preconditioner=True, pinned=model.transform.pinned_at_bounds)
+    final = final_stage.run(theta_start, None, hessian, max_steps, reporter("final"), certificate)
     timings["final_stage_s"] = time.perf_counter() - tic
     messages.append(final.message)
     theta = final.theta if np.all(np.isfinite(final.theta)) else theta_start
@@ -693,15 +741,14 @@ def fit_atmosphere(
     errors: dict[str, Any] = {p.name: None for p in parsed}
     sigma, method = float("nan"), "not computed (std_error=False)"
     if std_error and final.converged:
-        if std_error_tables not in ("coarse", "final"):
-            raise OptionError(f"std_error_tables = {std_error_tables!r}; valid values are 'coarse' and 'final'")
         jacobian_model = coarse if std_error_tables == "coarse" else None
-        # The final stage's Gauss-Newton matrix serves if the stage moved by much less than a
-        # standard error (chi^2 distance < 1); else new passes at the optimum.
+        # The final stage's Gauss-Newton matrix serves if the stage moved by less than about 5
+        # standard errors (chi^2 distance < 25), over which J changes by far less than the
+        # projection's own approximation; else new passes at the optimum.
         step = np.asarray(theta) - np.asarray(theta_start)
-        moved_chi2 = residual_count * 0.5 * float(step @ hessian @ step) / max(final_summary.loss, 1e-300)
+        moved_chi2 = residual_count * 0.5 * float(step @ certificate @ step) / max(final_summary.loss, 1e-300)
         known = None
-        if jacobian_model is coarse and moved_chi2 < 1.0 and model.robust_scale is None:
+        if jacobian_model is coarse and moved_chi2 < REUSE_CHI2_DISTANCE:
             known = (curvature_information, probe_count, f"at the start of the final stage (chi^2 distance {moved_chi2:.2g} from the optimum)")
         errors, sigma, seconds, method = _standard_errors(model, theta, jacobian_model, threads, known)
         timings["std_error_s"] = seconds

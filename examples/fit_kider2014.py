@@ -1,0 +1,38 @@
+"""Fit one atmosphere to a day of real measured sky radiance (Kider et al. 2014, Cornell).
+
+    .venv/bin/python examples/fit_kider2014.py [--data ../shared/data/kider2014] [--out out/kider2014]
+
+Reads the 5 scans of 2013-09-24 (81 directions each, absolute spectral radiance at 440, 550 and
+680 nm; sample 0 of each scan and samples within 5 deg of the sun dropped, as the data's README
+advises), writes them as a samples CSV (one group per scan), and fits the default free parameters
+with absolute radiance (`atmos-warp fit samples.csv -o fitted.json`). The report, convergence
+and residual plots land beside fitted.json.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from example_support import REPOSITORY  # noqa: F401  (sets the import path)
+
+import argparse  # noqa: E402
+
+from atmos_warp.cli import main as atmos_warp  # noqa: E402
+from fit.samples import read_kider2014, write_samples_csv  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, default=REPOSITORY.parent / "shared" / "data" / "kider2014")
+    parser.add_argument("--out", type=Path, default=REPOSITORY / "out" / "kider2014")
+    args = parser.parse_args()
+    samples = read_kider2014(args.data / "samples_2013-09-24.csv")
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv_path = args.out / "samples.csv"
+    write_samples_csv(csv_path, samples)
+    print(f"{len(samples)} samples of {len(set(samples.group.tolist()))} scans written to {csv_path}")
+    raise SystemExit(atmos_warp(["fit", str(csv_path), "-o", str(args.out / "fitted.json")]))
+
+
+if __name__ == "__main__":
+    main()
