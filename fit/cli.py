@@ -154,7 +154,8 @@ def command_fit(args: argparse.Namespace) -> None:
         f"loss {result.loss_initial:.4g} -> {result.loss_final:.4g}; {result.message}",
         file=sys.stderr,
     )
-    for path in written if isinstance(written, (list, tuple)) else [args.output]:
+    paths = written.values() if isinstance(written, dict) else written
+    for path in paths:
         print(f"  wrote {path}", file=sys.stderr)
     if not result.converged:
         raise SystemExit(3)

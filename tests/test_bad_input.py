@@ -223,3 +223,18 @@ def test_sun_below_mu_s_min_in_samples(capsys, tmp_path, params_file):
     samples = tmp_path / "s.csv"
     samples.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n30,0,110,0.01,0.01,0.01\n")
     assert_user_error(*run_cli(capsys, "fit", samples, "--params", params_file, "-o", tmp_path / "f.json"), "sun_zenith_deg", "110")
+
+
+def test_fit_evaluate_prints_loss_and_gradient_as_json(capsys, tmp_path):
+    samples = tmp_path / "s.csv"
+    samples.write_text(
+        "view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n"
+        "30,0,40,0.01,0.02,0.04\n60,90,40,0.012,0.025,0.045\n80,180,40,0.02,0.03,0.04\n"
+    )
+    code = main(["fit", str(samples), "--evaluate", "--table-size", "tiny", "--free", "rayleigh_scale_height_m,mie_phase_g"])
+    out = capsys.readouterr().out
+    assert code == 0
+    report = json.loads(out)
+    assert report["loss"] > 0
+    assert set(report["gradient"]) == {"rayleigh_scale_height_m", "mie_phase_g"}
+    assert all(np.isfinite(v) for v in report["gradient"].values())
