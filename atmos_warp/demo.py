@@ -151,12 +151,14 @@ def run_demo(
     pictures: dict[str, str] = {}
     with watch.stage("render"):
         # The fitted sky with the photo's camera, scaled by the fitted exposure: directly comparable.
-        exposure = float(np.mean(np.atleast_1d(fitted.exposure_final[0]))) if fitted.exposure_final else 1.0
+        # The fitted exposure of the photo: one scale, or a gain per channel (white balance).
+        exposure = np.atleast_1d(np.asarray(fitted.exposure_final[0], dtype=float)) if fitted.exposure_final else np.ones(1)
         model = render_image(fitted_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
         defaults = render_image(earth_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
         photo_rgb = np.nan_to_num(image.rgb, nan=0.0, posinf=0.0, neginf=0.0)
         display = auto_exposure(np.where(samples.sky_mask[..., None], photo_rgb, 0.0))
         model_rgb = model.rgb * exposure
+        # The defaults get the same white balance, scaled to the fitted sky's mean brightness.
         default_exposure = exposure * float(
             np.sum(model.rgb[samples.sky_mask]) / max(np.sum(defaults.rgb[samples.sky_mask]), 1e-30)
         )
@@ -171,7 +173,7 @@ def run_demo(
         )
         write_png(output / "photo_vs_fitted.png", comparison)
         pictures["photo_vs_fitted.png"] = (
-            "Top to bottom: the photo; the fitted sky, same camera and fitted exposure; relative difference of "
+            "Top to bottom: the photo; the fitted sky, same camera, fitted exposure and white balance; relative difference of "
             f"luminance on sky pixels (blue: model darker, red: brighter, full colour at 50%; rms {rms:.1%}); "
             "the Earth defaults with the same camera (scaled to the same mean sky brightness)."
         )
@@ -215,6 +217,8 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
             return f"{value:.6g}"
         if isinstance(value, list):
             return ", ".join(cell(v) for v in value)
+        if isinstance(value, dict):
+            return ", ".join(f"{html.escape(str(k))}: {cell(v)}" for k, v in value.items())
         return html.escape(str(value))
 
     rows = []
