@@ -14,26 +14,35 @@ Entry points:
 * `render_preview_frame(params, tables, ...)`: one offscreen (EGL) frame, uint8 (H, W, 3), and
   the seconds it took.
 * `preview_frame_rate(params, tables, ...)`: frames per second over N offscreen frames.
-* `PreviewRenderer`: the offscreen renderer kept open, for many frames or new tables.
+* `PreviewRenderer`: the offscreen renderer kept open, for many frames or new tables. Each has
+  its own GL context; any number can be open at once, and closing one leaves the others working.
 * `run_viewer(params_path, reload_tables, ...)`: an interactive window (pyrender's Viewer):
   the mouse orbits the camera (pyrender's trackball), the arrow keys or j/l/i/k move the Sun,
   p reloads the parameters file through `reload_tables(params) -> tables`, +/- change the
-  exposure; the frame rate is shown in the window caption.
+  exposure, x toggles full resolution; the frame rate is shown in the window caption.
 * `reference_preview_frame(...)` and `reference_view_ray_radiance(...)`: the same shading in
   numpy (float64, with GL_LINEAR texture sampling emulated texel for texel), the expectation
   the GL frames are tested against, and reusable to compare any other renderer with.
 
-The scene. World frame in metres: x east, y north, z up, the planet centre at
-(0, 0, -bottom_radius) so that z = 0 is the ground under the origin. Three pyrender meshes,
-trimesh icospheres: the planet (inscribed in the true ground sphere), the atmosphere shell
-(circumscribed about the top of the atmosphere) and, only while the camera is above the
-atmosphere, a "space" sphere of 100 top radii (circumscribed), which gives the pixels that see
-empty space (and the Sun) something to shade. All three use the same shaders: a fragment only
-supplies its pixel's view ray, which the fragment shader intersects with the exact spheres, so
-the ~1 km by which flat triangles miss the true spheres never shows, and which mesh wins the
-depth test never changes a colour. Inside the shaders lengths are in km (as Bruneton's demo);
-float32 then resolves the camera's distance to the planet centre to ~0.5 m, which limits the
-precision of views from less than a few metres above the ground (as in Bruneton's demo).
+The frame. World frame in metres: x east, y north, z up, the planet centre at
+(0, 0, -bottom_radius) so that z = 0 is the ground under the origin. Every pixel is the view
+ray through its centre, intersected in the fragment shader with the exact spheres of the ground
+and of the top of the atmosphere (as Bruneton's demo does with its full-screen quad), and is of
+one of three kinds: ground, sky, or space (a ray from a camera above the atmosphere that misses
+it). A frame is four passes of one full-screen triangle (no meshes: nothing but the rays decides
+a colour): a classification pass writes each pixel's kind as its depth, then one shading pass
+per kind draws at that depth with GL_EQUAL and early fragment tests, so each pixel is shaded once
+and runs only the code of its kind (atmosphere.frag explains why this matters on software GL).
+Inside the shaders lengths are in km (as Bruneton's demo); the camera's altitude comes from
+float64 so that r^2 - R^2, which decides the horizon, is exact (atmosphere_functions.glsl), and
+float32 then resolves the camera's distance to the planet centre to ~0.5 m elsewhere.
+
+Render scale. `render_scale` s in (0, 1] shades the frame at round(W s) x round(H s) pixels (the
+same field of view) and draws that image, tone mapped and sRGB encoded, over the W x H output
+with bilinear filtering (GL_LINEAR, render/shaders/upscale.frag). The sky and the aerial
+perspective vary smoothly, so s = 0.5 mostly softens the horizon line and the Sun's limb, at a
+quarter of the shading cost. Offscreen frames default to s = 1 (every pixel shaded, what the
+tests compare); the interactive viewer defaults to VIEWER_RENDER_SCALE = 0.5.
 
 Tables. A mapping with float32 arrays 'transmittance' (R_T, MU_T, C), 'scattering'
 (R, MU, NU, MU_S, C), 'single_mie_scattering' (same) and 'irradiance' (R_E, MU_S_E, C), C >= 3;
@@ -50,19 +59,23 @@ Cameras: pinhole, `fov_deg` is the *horizontal* field of view, square pixels, pi
 Platform notes (pyrender 0.1.45 with NumPy 2, Mesa): pyrender needs `np.infty`, which NumPy 2
 removed, so it is restored before pyrender is imported. Offscreen rendering uses EGL
 (PYOPENGL_PLATFORM=egl, set before OpenGL is first imported; Mesa's llvmpipe works without a
-GPU). The viewer needs an X display (Xvfb will do: `xvfb-run -s "-screen 0 1280x800x24"`) and
-must run in a process where OpenGL was *not* imported for EGL: PyOpenGL binds its platform on
-first import, so call it from a fresh process or use `python -m render.preview view ...`.
-`pyrender.Texture` stores float data as 8 bits, so the tables are uploaded here with PyOpenGL
-(GL_RGB32F, GL_LINEAR, GL_CLAMP_TO_EDGE). The shaders are given to pyrender through a
-`ShaderProgramCache` subclass installed as the renderer's `_program_cache`; it serves
-pyrender's own shaders for everything else.
+GPU) through pyrender's EGL platform, except that closing a renderer destroys only its own
+context: every EGL context of a process shares one EGL display, which pyrender's
+`delete_context` terminates, breaking every other open renderer; here the display stays
+initialised until the process ends. The viewer needs an X display (Xvfb will do:
+`xvfb-run -s "-screen 0 1280x800x24"`) and must run in a process where OpenGL was *not*
+imported for EGL: PyOpenGL binds its platform on first import, so call it from a fresh process
+or use `python -m render.preview view ...`; pyrender provides its window and trackball, and the
+frames are drawn by this module. The tables are uploaded with PyOpenGL (`pyrender.Texture`
+stores float data as 8 bits) as GL_RGBA32F (alpha unused: llvmpipe filters 16-byte texels
+faster than 12-byte ones), GL_LINEAR, GL_CLAMP_TO_EDGE.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import importlib
 import math
 import os
@@ -79,20 +92,35 @@ from atmos_warp.parameters import AtmosphereParameters
 SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 VERTEX_SHADER = "atmosphere.vert"
 FRAGMENT_SHADER = "atmosphere.frag"
+UPSCALE_SHADER = "upscale.frag"
 
-#: Radius of the "space" sphere, in top-of-atmosphere radii (the viewer keeps the camera inside).
-SPACE_RADIUS_IN_TOP_RADII = 100.0
-#: Icosphere subdivisions of the meshes (5120 triangles each; they only decide coverage).
-ICOSPHERE_SUBDIVISIONS = 4
-#: Texture units used for the four tables (pyrender allocates its own from unit 0 upwards).
+#: The passes of a frame: atmosphere.frag compiled with PASS_<name> defined (see _AtmosphereGL).
+FRAME_PASSES = ("CLASSIFY", "GROUND", "SKY", "SPACE")
+#: The window depth the classification pass writes for each kind of view ray, at which the
+#: shading pass of that kind draws (GL_EQUAL); exact in the float32 depth buffer.
+KIND_DEPTHS = {"GROUND": 0.25, "SKY": 0.5, "SPACE": 0.75}
+#: The interactive viewer's default render_scale (`run_viewer`): the window's pixels shaded at
+#: half the resolution per axis and upscaled bilinearly (the x key toggles full resolution).
+VIEWER_RENDER_SCALE = 0.5
+#: The farthest camera, from the planet centre, in top-of-atmosphere radii (the viewer keeps its
+#: camera within; float32 km positions and the planet's few pixels make farther views useless).
+MAX_CAMERA_DISTANCE_IN_TOP_RADII = 50.0
+#: Texture units used for the four tables (unit 0 is the upscaling's source image).
 FIRST_TEXTURE_UNIT = 8
 #: The shader's length unit.
 LENGTH_UNIT_M = 1000.0
 
 TABLE_KEYS = ("transmittance", "scattering", "single_mie_scattering", "irradiance")
-#: The shaders' samplers, bound to texture units FIRST_TEXTURE_UNIT + 0, 1, 2, 3.
-_SAMPLER_NAMES = ("transmittance_texture", "irradiance_texture", "scattering_texture",
-                  "single_mie_scattering_texture")
+#: The shaders' samplers and the textures bound to them, on texture units FIRST_TEXTURE_UNIT + 0, 1, ...
+#: All 2D: the scattering tables are read one r layer at a time, their r = R layers at ground
+#: points and, at the start of the view rays, the layers interpolated at the r where every ray
+#: of the frame starts (`_AtmosphereGL._update_ray_start_layers`; see
+#: GetCombinedScatteringOnLayer in atmosphere_functions.glsl).
+_SAMPLER_NAMES = ("transmittance_texture", "irradiance_texture", "scattering_ground_texture",
+                  "single_mie_scattering_ground_texture", "scattering_camera_texture",
+                  "single_mie_scattering_camera_texture")
+_TEXTURE_KEYS = ("transmittance", "irradiance", "scattering_ground", "single_mie_ground", "scattering_camera",
+                 "single_mie_camera")
 
 
 # ====================================================================== tables and constants
@@ -305,10 +333,13 @@ def to_uint8(encoded: np.ndarray) -> np.ndarray:
 
 
 # ====================================================================== numpy reference
-# A line-by-line numpy port of atmosphere_functions.glsl and atmosphere.frag, vectorised over
-# rays, in float64. Texture fetches emulate GL_LINEAR with GL_CLAMP_TO_EDGE: a texture
-# coordinate u on a size-n axis is the continuous texel index u n - 0.5 between the two nearest
-# texel centres, whose indices are clamped to 0..n-1.
+# A numpy port of atmosphere_functions.glsl and atmosphere.frag, vectorised over rays, in
+# float64, following Bruneton's functions as written: the shaders' float32 rearrangements
+# (r^2 - R^2 passed as rho2, the ground point's r_p = R and its 2D lookups, the transmittance
+# lookups selected before fetching) compute the same quantities, which float64 resolves without
+# them (r^2 ~ 4e7 km^2 to 1e-8 km^2). Texture fetches emulate GL_LINEAR with GL_CLAMP_TO_EDGE:
+# a texture coordinate u on a size-n axis is the continuous texel index u n - 0.5 between the
+# two nearest texel centres, whose indices are clamped to 0..n-1.
 def _linear_weights(u: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     x = np.asarray(u, dtype=np.float64) * n - 0.5
     i0 = np.floor(x)
@@ -554,7 +585,8 @@ def reference_preview_frame(params: AtmosphereParameters, tables: Mapping[str, A
                             up=(0.0, 0.0, 1.0), fov_deg: float, sun_direction, width: int = 800, height: int = 600,
                             exposure: float = 10.0, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
                             ground_albedo=None, margin_px: float = 2.0) -> ReferenceFrame:
-    """What `render_preview_frame` should return for the same arguments, computed in numpy."""
+    """What `render_preview_frame` should return for the same arguments (at render_scale 1, every
+    pixel shaded), computed in numpy."""
     width, height = _checked_size(width, height)
     vertical_fov_rad(fov_deg, width, height)
     atmosphere = preview_atmosphere(params, tables, rgb_channels, solar_irradiance=solar_irradiance,
@@ -602,7 +634,6 @@ def _import_pyrender(offscreen: bool):
             "(python -m render.preview view ...)"
         )
     import pyrender  # noqa: F401  (after the environment is set)
-    from pyrender.shader_program import ShaderProgram, ShaderProgramCache  # noqa: F401
 
     return pyrender
 
@@ -613,24 +644,209 @@ def _gl():
     return GL
 
 
-class _AtmosphereGL:
-    """The GL side of the atmosphere: the four table textures and the per-frame uniforms.
+def checked_render_scale(render_scale) -> float:
+    """`render_scale` as a float, or an OptionError: it must be in (0, 1]."""
+    try:
+        value = float(render_scale)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not 0.0 < value <= 1.0:
+        raise OptionError(f"render_scale {render_scale!r} is out of range: valid 0 < render_scale <= 1 "
+                          "(the share of the output resolution, per axis, at which the frame is shaded)")
+    return value
 
-    `set` only queues tables; they are uploaded by `bind`, which pyrender's render pass calls
-    (through AtmosphereProgram._bind) with the GL context current, so new tables can be given
-    at any time, from any callback. `delete_textures` needs the context current too.
+
+def internal_size(width: int, height: int, render_scale: float) -> tuple[int, int]:
+    """The size at which a `width` x `height` frame is shaded: round(width s) x round(height s), >= 1."""
+    scale = checked_render_scale(render_scale)
+    return max(1, int(round(width * scale))), max(1, int(round(height * scale)))
+
+
+@dataclasses.dataclass(frozen=True)
+class _FrameView:
+    """One frame's camera and Sun in the shader's terms (float64 here, float32 in the shader)."""
+
+    camera_km: np.ndarray  # camera position relative to the planet centre, km
+    altitude_km: float  # |camera| - bottom radius, km, in float64 (the shader's r^2 - R^2 = h (2R + h))
+    right: np.ndarray  # world directions of the image's right and up and of the view axis
+    up: np.ndarray
+    forward: np.ndarray
+    tan_half_fov: tuple[float, float]  # tan of half the horizontal and half the vertical field of view
+    sun_direction: np.ndarray
+    exposure: float
+
+
+def _frame_view(atmosphere: PreviewAtmosphere, pose: np.ndarray, tan_half_x: float, tan_half_y: float,
+                sun_direction, exposure: float) -> _FrameView:
+    """The view of a camera at `pose` (camera-to-world, pyrender's convention: it looks along -z)."""
+    offset_m = np.asarray(pose[:3, 3], dtype=np.float64) - np.array([0.0, 0.0, -atmosphere.bottom_radius_m])
+    return _FrameView(camera_km=offset_m / LENGTH_UNIT_M,
+                      altitude_km=(float(np.linalg.norm(offset_m)) - atmosphere.bottom_radius_m) / LENGTH_UNIT_M,
+                      right=np.asarray(pose[:3, 0], dtype=np.float64), up=np.asarray(pose[:3, 1], dtype=np.float64),
+                      forward=-np.asarray(pose[:3, 2], dtype=np.float64),
+                      tan_half_fov=(float(tan_half_x), float(tan_half_y)),
+                      sun_direction=_unit_vector("sun_direction", sun_direction), exposure=float(exposure))
+
+
+def _shader_source(filename: str, defines: Sequence[str] = ()) -> str:
+    """A shader's text with `#include "file"` expanded and `#define NAME` lines after `#version`."""
+    path = SHADER_DIR / filename
+    lines = []
+    for line in path.read_text().splitlines():
+        stripped = line.strip()
+        if stripped.startswith("#include"):
+            included = stripped.split(None, 1)[1].strip().strip('"<>')
+            lines.append((path.parent / included).read_text())
+        else:
+            lines.append(line)
+        if stripped.startswith("#version"):
+            lines.extend(f"#define {name}" for name in defines)
+    return "\n".join(lines) + "\n"
+
+
+class _Program:
+    """A linked GLSL program and its uniform locations (the context must be current)."""
+
+    def __init__(self, vertex_source: str, fragment_source: str, samplers: Mapping[str, int] | None = None):
+        GL = _gl()
+        from OpenGL.GL import shaders as gl_shader_utils
+
+        # Linked without PyOpenGL's compileProgram, which validates the program before any
+        # uniform is set: the 2D and 3D samplers all still point at unit 0 then, which fails.
+        shader_ids = [gl_shader_utils.compileShader(vertex_source, GL.GL_VERTEX_SHADER),
+                      gl_shader_utils.compileShader(fragment_source, GL.GL_FRAGMENT_SHADER)]
+        program = GL.glCreateProgram()
+        for shader in shader_ids:
+            GL.glAttachShader(program, shader)
+        GL.glLinkProgram(program)
+        for shader in shader_ids:
+            GL.glDetachShader(program, shader)
+            GL.glDeleteShader(shader)
+        if GL.glGetProgramiv(program, GL.GL_LINK_STATUS) != GL.GL_TRUE:
+            log = GL.glGetProgramInfoLog(program)
+            GL.glDeleteProgram(program)
+            raise RuntimeError(f"linking the preview shaders failed: {log!r}")
+        self.id = int(program)
+        self._locations: dict[str, int] = {}
+        self._values: dict[str, tuple] = {}  # the values last set, to skip unchanged uniforms
+        GL.glUseProgram(self.id)
+        for name, unit in (samplers or {}).items():
+            GL.glUniform1i(self.location(name), unit)
+        GL.glUseProgram(0)
+
+    def location(self, name: str) -> int:
+        if name not in self._locations:  # -1 (ignored by glUniform) where the pass does not use it
+            self._locations[name] = int(_gl().glGetUniformLocation(self.id, name))
+        return self._locations[name]
+
+    def set_uniforms(self, ints: Mapping[str, int], floats: Mapping[str, tuple[float, ...]]) -> None:
+        """glUniform1i for `ints`; glUniform1f .. 4f for `floats` (tuples, see `uniform_values`)
+        by the number of values; a uniform already holding its value is not set again."""
+        GL = _gl()
+        for name, value in ints.items():
+            if self._values.get(name) != (value,) and self.location(name) >= 0:
+                GL.glUniform1i(self.location(name), value)
+                self._values[name] = (value,)
+        setters = {1: GL.glUniform1f, 2: GL.glUniform2f, 3: GL.glUniform3f, 4: GL.glUniform4f}
+        for name, values in floats.items():
+            if self._values.get(name) != values and self.location(name) >= 0:
+                setters[len(values)](self.location(name), *values)
+                self._values[name] = values
+
+    @staticmethod
+    def uniform_values(ints: Mapping[str, Any], floats: Mapping[str, Any]) -> tuple[dict, dict]:
+        """`ints` as Python ints and `floats` as tuples of Python floats, for `set_uniforms`."""
+        return ({name: int(value) for name, value in ints.items()},
+                {name: tuple(float(x) for x in np.asarray(value, dtype=np.float64).reshape(-1))
+                 for name, value in floats.items()})
+
+    def delete(self) -> None:
+        _gl().glDeleteProgram(self.id)
+
+
+class _RenderTarget:
+    """A framebuffer of one size: an RGBA8 colour texture (GL_LINEAR, for upscaling) and, if
+    asked, a float32 depth buffer (the classification's depths are compared exactly)."""
+
+    def __init__(self, width: int, height: int, depth: bool):
+        GL = _gl()
+        self.size = (int(width), int(height))
+        self.texture = int(GL.glGenTextures(1))
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.texture)
+        GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA8, width, height, 0, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, None)
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
+        for wrap in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
+            GL.glTexParameteri(GL.GL_TEXTURE_2D, wrap, GL.GL_CLAMP_TO_EDGE)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        self.depth = None
+        if depth:
+            self.depth = int(GL.glGenRenderbuffers(1))
+            GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self.depth)
+            GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT32F, width, height)
+            GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, 0)
+        self.framebuffer = int(GL.glGenFramebuffers(1))
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.framebuffer)
+        GL.glFramebufferTexture2D(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_TEXTURE_2D, self.texture, 0)
+        if self.depth is not None:
+            GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self.depth)
+        status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+        if status != GL.GL_FRAMEBUFFER_COMPLETE:
+            self.delete()
+            raise RuntimeError(f"the preview's {width}x{height} framebuffer is incomplete (status {int(status):#x})")
+
+    def delete(self) -> None:
+        GL = _gl()
+        GL.glDeleteFramebuffers(1, [self.framebuffer])
+        GL.glDeleteTextures([self.texture])
+        if self.depth is not None:
+            GL.glDeleteRenderbuffers(1, [self.depth])
+
+
+def _rgba(array: np.ndarray) -> np.ndarray:
+    """(..., 3) -> float32 (..., 4), alpha 1. The tables are uploaded as RGBA (alpha unused):
+    llvmpipe filters 16-byte float texels about a quarter faster than 12-byte RGB ones
+    (measured on 2 cores: 67 -> 52 ms of CPU per 800x600 frame from the ground)."""
+    rgba = np.ones(array.shape[:-1] + (4,), dtype=np.float32)
+    rgba[..., :3] = array
+    return rgba
+
+
+class _AtmosphereGL:
+    """Everything the preview keeps in one GL context: the table textures, the programs, the
+    framebuffers, and the drawing of a frame.
+
+    `set` only queues tables; they are uploaded at the next frame, with the context current, so
+    new tables can be given at any time, from any callback. Every other method needs the context
+    current.
+
+    A frame (see atmosphere.frag): at the internal size (the output size times render_scale,
+    rounded), a classification pass writes each pixel's kind (ground, sky, space) as its depth
+    in a float32 depth buffer, then three full-screen passes, one per kind, each draw at their
+    kind's depth with GL_EQUAL and early fragment tests, so each pixel runs the shading of its
+    own kind once (from inside the atmosphere the space pass is skipped, having no pixels).
+    The scattering tables are sampled one r layer at a time (2D): the ground's, uploaded with
+    the tables, and the layer at the r where the frame's rays start, blended on the CPU when
+    that r changes (`_update_ray_start_layers`).
+    The result is tone mapped and sRGB encoded in an RGBA8 texture, which is
+    read back directly (render_scale 1) or drawn into the output with bilinear filtering
+    (upscale.frag): the output framebuffer of an offscreen frame, or the window.
     """
 
     def __init__(self):
         self.textures: dict[str, int] = {}
         self.tables: PreviewTables | None = None
         self.atmosphere: PreviewAtmosphere | None = None
-        self.sun_direction = np.array([0.0, 0.0, 1.0])
-        self.exposure = 10.0
         self.pending: tuple[PreviewAtmosphere, PreviewTables] | None = None
+        self.programs: dict[str, _Program] = {}
+        self.targets: dict[str, _RenderTarget] = {}
+        self._vao: int | None = None
+        self._ray_start_layer: tuple[int, int, float] | None = None  # what the *_camera textures hold
 
+    # ------------------------------------------------------------------ resources
     def set(self, atmosphere: PreviewAtmosphere, tables: PreviewTables) -> None:
-        """Queue new tables; they are uploaded when the program is next bound (context current)."""
+        """Queue new tables; they are uploaded at the next frame (context current)."""
         self.pending = (atmosphere, tables)
 
     def _upload_pending(self) -> None:
@@ -639,51 +855,102 @@ class _AtmosphereGL:
         GL = _gl()
         atmosphere, tables = self.pending
         self.pending = None
-        self.delete_textures()
+        self._delete_textures()
         GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
-        for name, array in (("transmittance", tables.transmittance), ("irradiance", tables.irradiance),
-                            ("scattering", tables.scattering), ("single_mie", tables.single_mie)):
-            target = GL.GL_TEXTURE_2D if array.ndim == 3 else GL.GL_TEXTURE_3D
+        arrays = {"transmittance": tables.transmittance, "irradiance": tables.irradiance,
+                  "scattering_ground": tables.scattering[0], "single_mie_ground": tables.single_mie[0],
+                  "scattering_camera": tables.scattering[0], "single_mie_camera": tables.single_mie[0]}
+        for name in _TEXTURE_KEYS:
+            array = arrays[name]  # (height, width, 3)
             texture = int(GL.glGenTextures(1))
-            GL.glBindTexture(target, texture)
-            GL.glTexParameteri(target, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
-            GL.glTexParameteri(target, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
-            for wrap in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T, GL.GL_TEXTURE_WRAP_R):
-                GL.glTexParameteri(target, wrap, GL.GL_CLAMP_TO_EDGE)
-            if array.ndim == 3:  # (height, width, 3)
-                GL.glTexImage2D(target, 0, GL.GL_RGB32F, array.shape[1], array.shape[0], 0, GL.GL_RGB, GL.GL_FLOAT,
-                                array)
-            else:  # (depth, height, width, 3)
-                GL.glTexImage3D(target, 0, GL.GL_RGB32F, array.shape[2], array.shape[1], array.shape[0], 0,
-                                GL.GL_RGB, GL.GL_FLOAT, array)
-            GL.glBindTexture(target, 0)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, texture)
+            GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
+            GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
+            for wrap in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, wrap, GL.GL_CLAMP_TO_EDGE)
+            GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA32F, array.shape[1], array.shape[0], 0, GL.GL_RGBA,
+                            GL.GL_FLOAT, _rgba(array))
+            GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
             self.textures[name] = texture
         self.atmosphere, self.tables = atmosphere, tables
+        self._ray_start_layer = None
 
-    def delete_textures(self) -> None:
+    def _update_ray_start_layers(self, view: _FrameView, above: bool) -> None:
+        """Fill the *_camera textures with the scattering tables at the r where every view ray
+        of the frame starts: the camera's, or the top of the atmosphere for a camera above it
+        (the shaders move such rays there). Bruneton's u_r = 0.5/n + (rho/H)(1 - 1/n), and the
+        layer blended as GL_LINEAR blends it, at the exact weight (numpy, float64)."""
+        a, t = self.atmosphere, self.tables
+        h2 = a.top_radius_km**2 - a.bottom_radius_km**2
+        rho2 = h2 if above else min(max(view.altitude_km * (2.0 * a.bottom_radius_km + view.altitude_km), 0.0), h2)
+        n = t.r_size
+        u_r = 0.5 / n + math.sqrt(rho2 / h2) * (1.0 - 1.0 / n)
+        lower, upper, weight = _linear_weights(np.array(u_r), n)
+        key = (int(lower), int(upper), float(weight[0]))
+        if key == self._ray_start_layer:
+            return
+        GL = _gl()
+        GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
+        for name, table in (("scattering_camera", t.scattering), ("single_mie_camera", t.single_mie)):
+            f = key[2]
+            layer = table[key[0]] if f == 0.0 else (table[key[0]].astype(np.float64) * (1.0 - f)
+                                                    + table[key[1]].astype(np.float64) * f)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, self.textures[name])
+            GL.glTexSubImage2D(GL.GL_TEXTURE_2D, 0, 0, 0, layer.shape[1], layer.shape[0], GL.GL_RGBA, GL.GL_FLOAT,
+                               _rgba(layer))
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        self._ray_start_layer = key
+
+    def _program(self, name: str) -> _Program:
+        """The program of a pass (one of FRAME_PASSES, or "UPSCALE"), compiled on first use."""
+        if name not in self.programs:
+            vertex = _shader_source(VERTEX_SHADER)
+            if name == "UPSCALE":
+                self.programs[name] = _Program(vertex, _shader_source(UPSCALE_SHADER), {"shaded_image": 0})
+            else:
+                samplers = {sampler: FIRST_TEXTURE_UNIT + offset for offset, sampler in enumerate(_SAMPLER_NAMES)}
+                self.programs[name] = _Program(vertex, _shader_source(FRAGMENT_SHADER, [f"PASS_{name}"]), samplers)
+        return self.programs[name]
+
+    def _target(self, name: str, size: tuple[int, int], depth: bool) -> _RenderTarget:
+        target = self.targets.get(name)
+        if target is not None and target.size != tuple(size):
+            target.delete()
+            target = None
+        if target is None:
+            target = self.targets[name] = _RenderTarget(size[0], size[1], depth)
+        return target
+
+    def _delete_textures(self) -> None:
         if self.textures:
             _gl().glDeleteTextures(list(self.textures.values()))
         self.textures = {}
 
-    def bind(self, program_id: int) -> None:
-        """Upload queued tables, bind the textures and set the atmosphere uniforms of a program."""
-        GL = _gl()
-        self._upload_pending()
-        if self.tables is None or self.atmosphere is None:
-            raise RuntimeError("preview tables were never given to the renderer")
+    def _delete_programs(self) -> None:
+        for program in self.programs.values():
+            program.delete()
+        self.programs = {}
+
+    def delete(self) -> None:
+        """Free every GL object of this state (the context must be current)."""
+        self._delete_textures()
+        self._delete_programs()
+        for target in self.targets.values():
+            target.delete()
+        self.targets = {}
+        if self._vao is not None:
+            _gl().glDeleteVertexArrays(1, [self._vao])
+            self._vao = None
+        self.tables = self.atmosphere = None
+
+    # ------------------------------------------------------------------ drawing
+    def _uniforms(self, view: _FrameView, size: tuple[int, int]) -> tuple[dict, dict]:
         a, t = self.atmosphere, self.tables
-
-        def location(name: str) -> int:
-            return GL.glGetUniformLocation(program_id, name)  # -1 (ignored by glUniform) if unused
-
-        samplers = zip(_SAMPLER_NAMES, ("transmittance", "irradiance", "scattering", "single_mie"),
-                       (GL.GL_TEXTURE_2D, GL.GL_TEXTURE_2D, GL.GL_TEXTURE_3D, GL.GL_TEXTURE_3D))
-        for offset, (uniform, key, target) in enumerate(samplers):
-            GL.glActiveTexture(GL.GL_TEXTURE0 + FIRST_TEXTURE_UNIT + offset)
-            GL.glBindTexture(target, self.textures[key])
-            GL.glUniform1i(location(uniform), FIRST_TEXTURE_UNIT + offset)
-        GL.glActiveTexture(GL.GL_TEXTURE0)
-        sizes = {
+        d_min, d_max = a.top_radius_km - a.bottom_radius_km, math.sqrt(a.top_radius_km**2 - a.bottom_radius_km**2)
+        # Bruneton's A of the mu_s mapping (commit d9954923), in float64.
+        mu_s_min_distance = (-a.bottom_radius_km * a.mu_s_min
+                             + math.sqrt(a.bottom_radius_km**2 * (a.mu_s_min**2 - 1.0) + a.top_radius_km**2))
+        ints = {
             "transmittance_texture_width": t.transmittance.shape[1],
             "transmittance_texture_height": t.transmittance.shape[0],
             "scattering_texture_r_size": t.r_size,
@@ -693,209 +960,194 @@ class _AtmosphereGL:
             "irradiance_texture_width": t.irradiance.shape[1],
             "irradiance_texture_height": t.irradiance.shape[0],
         }
-        for name, value in sizes.items():
-            GL.glUniform1i(location(name), int(value))
         floats = {
             "sun_angular_radius": a.sun_angular_radius,
             "bottom_radius": a.bottom_radius_km,
             "top_radius": a.top_radius_km,
+            "atmosphere_h": d_max,
+            "mu_s_mapping_a": (mu_s_min_distance - d_min) / (d_max - d_min),
             "mie_phase_function_g": a.mie_phase_g,
-            "mu_s_min": a.mu_s_min,
-            "exposure": self.exposure,
-        }
-        for name, value in floats.items():
-            GL.glUniform1f(location(name), float(value))
-        vectors = {
             "solar_irradiance": a.solar_irradiance,
             "ground_albedo": a.ground_albedo,
-            "earth_center": (0.0, 0.0, -a.bottom_radius_km),
-            "sun_direction": self.sun_direction,
+            "sun_size": (math.tan(a.sun_angular_radius), math.cos(a.sun_angular_radius)),
+            "kind_depths": tuple(KIND_DEPTHS[kind] for kind in ("GROUND", "SKY", "SPACE")),
+            "viewport_size": size,
+            "camera": view.camera_km,
+            "camera_altitude": view.altitude_km,
+            "view_right": view.right,
+            "view_up": view.up,
+            "view_forward": view.forward,
+            "view_tan_half_fov": view.tan_half_fov,
+            "sun_direction": view.sun_direction,
+            "exposure": view.exposure,
         }
-        for name, value in vectors.items():
-            GL.glUniform3f(location(name), *(float(x) for x in value))
-        GL.glUniform2f(location("sun_size"), math.tan(a.sun_angular_radius), math.cos(a.sun_angular_radius))
-        # pyrender has set the viewport for this pass before it binds the program.
-        GL.glUniform4f(location("viewport"), *(float(v) for v in GL.glGetIntegerv(GL.GL_VIEWPORT)))
+        return _Program.uniform_values(ints, floats)
 
-
-def _make_program_classes():
-    """The ShaderProgram / ShaderProgramCache subclasses (built after pyrender is imported)."""
-    from pyrender.shader_program import ShaderProgram, ShaderProgramCache
-
-    class AtmosphereProgram(ShaderProgram):
-        """pyrender's ShaderProgram with `#include "file"` and the atmosphere's uniforms and textures.
-
-        pyrender calls `_bind` before it sets V, P, M, cam_pos and the material uniforms, and
-        `_unbind` after the last primitive.
-
-        The depth buffer: every fragment of a pixel shades the same analytic view ray, so the
-        only use of depth is to shade each pixel once. glDepthRange(0, 0) gives every fragment
-        the window depth 0 (clipping is untouched: it happens before the depth range applies),
-        so with pyrender's GL_LESS the first fragment drawn at a pixel wins and the early depth
-        test rejects every later one before its shader runs (`layout(early_fragment_tests)` in
-        the shader). Depth precision, znear and zfar then never matter, from 1 m above the
-        ground to 100 planet radii away. Multisampling is switched off for our draws: a
-        pixel's colour depends only on its centre's ray, so MSAA could not smooth anything, and
-        with it on, Mesa's llvmpipe shades every covering fragment before testing depth (a
-        ground view took 2.5 times as long).
-        """
-
-        gl_state: _AtmosphereGL
-
-        def _add_to_context(self):
-            # pyrender's version links through PyOpenGL's compileProgram, which validates the
-            # program before any uniform is set: our 2D and 3D samplers all still point at unit
-            # 0 then, which fails validation. Link, give each sampler its own unit, validate.
-            if self._program_id is not None:
-                raise ValueError("Shader program already in context")
-            GL = _gl()
-            from OpenGL.GL import shaders as gl_shader_utils
-
-            shader_ids = [gl_shader_utils.compileShader(self._load(self.vertex_shader), GL.GL_VERTEX_SHADER),
-                          gl_shader_utils.compileShader(self._load(self.fragment_shader), GL.GL_FRAGMENT_SHADER)]
-            if self._vao_id is None:
-                self._vao_id = GL.glGenVertexArrays(1)
-            GL.glBindVertexArray(self._vao_id)  # the empty-VAO workaround pyrender uses
-            program = GL.glCreateProgram()
-            for shader in shader_ids:
-                GL.glAttachShader(program, shader)
-            GL.glLinkProgram(program)
-            if GL.glGetProgramiv(program, GL.GL_LINK_STATUS) != GL.GL_TRUE:
-                log = GL.glGetProgramInfoLog(program)
-                GL.glDeleteProgram(program)
-                raise RuntimeError(f"linking the preview shaders failed: {log!r}")
-            GL.glUseProgram(program)
-            for offset, name in enumerate(_SAMPLER_NAMES):
-                GL.glUniform1i(GL.glGetUniformLocation(program, name), FIRST_TEXTURE_UNIT + offset)
-            GL.glUseProgram(0)
-            for shader in shader_ids:
-                GL.glDeleteShader(shader)
-            GL.glBindVertexArray(0)
-            self._program_id = program
-
-        def _load(self, shader_filename):
-            text = Path(shader_filename).read_text()
-            lines = []
-            for line in text.splitlines():
-                stripped = line.strip()
-                if stripped.startswith("#include"):
-                    included = stripped.split(None, 1)[1].strip().strip('"<>')
-                    lines.append((Path(shader_filename).parent / included).read_text())
-                else:
-                    lines.append(line)
-            text = "\n".join(lines)
-            for define, value in self.defines.items():  # as pyrender does: plain substitution
-                text = text.replace(define, str(value))
-            return text
-
-        def _bind(self):
-            super()._bind()
-            self.gl_state.bind(self._program_id)
-            GL = _gl()
-            GL.glDepthRange(0.0, 0.0)
-            GL.glDisable(GL.GL_MULTISAMPLE)
-
-        def _unbind(self):
-            _gl().glDepthRange(0.0, 1.0)  # as pyrender sets it for every pass
-            super()._unbind()
-
-    class AtmosphereProgramCache(ShaderProgramCache):
-        """Serves the atmosphere shaders where pyrender asks for its mesh shaders, and pyrender's
-        own shaders (text, depth, ...) for everything else."""
-
-        def __init__(self, gl_state: _AtmosphereGL):
-            super().__init__(shader_dir=None)  # pyrender's own shader directory
-            self.gl_state = gl_state
-
-        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
-            if (vertex_shader, fragment_shader) != ("mesh.vert", "mesh.frag"):
-                return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
-            import OpenGL.contextdata
-
-            defines = dict(defines or {})
-            key = ("atmosphere", OpenGL.contextdata.getContext(), tuple(sorted(defines.items())))
-            if key not in self._program_cache:
-                program = AtmosphereProgram(vertex_shader=str(SHADER_DIR / VERTEX_SHADER),
-                                            fragment_shader=str(SHADER_DIR / FRAGMENT_SHADER), defines=defines)
-                program.gl_state = self.gl_state
-                self._program_cache[key] = program
-            return self._program_cache[key]
-
-    return AtmosphereProgram, AtmosphereProgramCache
-
-
-# ====================================================================== scene
-def _icosphere(radius: float, circumscribed: bool):
-    """A trimesh icosphere whose triangles lie inside (inscribed) or outside (circumscribed)
-    the sphere of `radius`."""
-    import trimesh
-
-    mesh = trimesh.creation.icosphere(subdivisions=ICOSPHERE_SUBDIVISIONS, radius=1.0)
-    scale = radius
-    if circumscribed:
-        # The distance of the nearest face plane from the centre, for unit vertex radius.
-        inradius = float(np.min(np.einsum("ij,ij->i", mesh.face_normals, mesh.vertices[mesh.faces[:, 0]])))
-        scale = radius / inradius * (1.0 + 1e-6)
-    mesh.apply_scale(scale)
-    return mesh
-
-
-@dataclasses.dataclass
-class _PreviewScene:
-    scene: Any
-    camera: Any
-    camera_node: Any
-    space_node: Any
-    atmosphere: PreviewAtmosphere
-
-    def set_view(self, pose: np.ndarray, yfov: float | None, aspect_ratio: float | None) -> None:
-        """Place the camera (and show the space sphere only from space)."""
-        self.scene.set_pose(self.camera_node, pose)
-        self.update_for_camera(pose[:3, 3], self.camera)
-        if yfov is not None:
-            self.camera.yfov = yfov
-        self.camera.aspectRatio = aspect_ratio
-
-    def update_for_camera(self, position_m, camera) -> None:
-        """Show the space sphere only from above the atmosphere (below, the shell covers all)."""
+    def shade(self, view: _FrameView, size: tuple[int, int]) -> _RenderTarget:
+        """The four passes of a frame of `size` pixels into the 'shaded' target, which is returned."""
+        GL = _gl()
+        self._upload_pending()
+        if self.tables is None or self.atmosphere is None:
+            raise RuntimeError("preview tables were never given to the renderer")
+        if self._vao is None:
+            self._vao = int(GL.glGenVertexArrays(1))  # no attributes: the corners come from gl_VertexID
+        target = self._target("shaded", size, depth=True)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, target.framebuffer)
+        GL.glViewport(0, 0, size[0], size[1])
+        for capability in (GL.GL_BLEND, GL.GL_CULL_FACE, GL.GL_SCISSOR_TEST, GL.GL_STENCIL_TEST, GL.GL_MULTISAMPLE):
+            GL.glDisable(capability)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthRange(0.0, 1.0)
+        GL.glBindVertexArray(self._vao)
+        # The shader's test of a camera above the atmosphere, r > top_radius with r = bottom_radius
+        # + camera_altitude, in float32. From above, every shaded ray starts on the top of the
+        # atmosphere; from inside, at the camera, and no ray can miss the atmosphere, so there
+        # are no SPACE pixels and that pass is skipped.
         a = self.atmosphere
-        r = float(np.linalg.norm(np.asarray(position_m) - np.array([0.0, 0.0, -a.bottom_radius_m])))
-        self.space_node.mesh.is_visible = r > a.top_radius_m
-        # Near-plane clipping of a nearby mesh only uncovers a farther one that shades the same
-        # ray, and depth precision is not used (see AtmosphereProgram), so a fixed near plane
-        # of 1 m and an infinite far plane serve every view.
-        camera.znear, camera.zfar = 1.0, None
+        above = bool(np.float32(a.bottom_radius_km) + np.float32(view.altitude_km) > np.float32(a.top_radius_km))
+        self._update_ray_start_layers(view, above)
+        for offset, key in enumerate(_TEXTURE_KEYS):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + FIRST_TEXTURE_UNIT + offset)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, self.textures[key])
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        ints, floats = self._uniforms(view, size)
+        for name in FRAME_PASSES:
+            if name == "SPACE" and not above:
+                continue
+            program = self._program(name)
+            GL.glUseProgram(program.id)
+            if name == "CLASSIFY":  # every pixel's kind as its depth, no colour
+                GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
+                GL.glDepthMask(GL.GL_TRUE)
+                GL.glDepthFunc(GL.GL_ALWAYS)
+                depth = 0.5
+            else:  # the pixels of this pass's kind only
+                GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+                GL.glDepthMask(GL.GL_FALSE)
+                GL.glDepthFunc(GL.GL_EQUAL)
+                depth = KIND_DEPTHS[name]
+            floats["pass_depth"] = (2.0 * depth - 1.0,)
+            program.set_uniforms(ints, floats)
+            GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        GL.glDepthMask(GL.GL_TRUE)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glUseProgram(0)
+        GL.glBindVertexArray(0)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+        return target
+
+    def upscale(self, source: _RenderTarget, framebuffer: int, size: tuple[int, int]) -> None:
+        """Draw `source` over the whole of `framebuffer` (0: the window) of `size`, bilinearly."""
+        GL = _gl()
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, framebuffer)
+        GL.glViewport(0, 0, size[0], size[1])
+        for capability in (GL.GL_DEPTH_TEST, GL.GL_BLEND, GL.GL_CULL_FACE, GL.GL_SCISSOR_TEST, GL.GL_STENCIL_TEST,
+                           GL.GL_MULTISAMPLE):
+            GL.glDisable(capability)
+        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+        program = self._program("UPSCALE")
+        GL.glUseProgram(program.id)
+        program.set_uniforms({}, {"output_size": (float(size[0]), float(size[1])), "pass_depth": (0.0,)})
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, source.texture)
+        GL.glBindVertexArray(self._vao)
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        GL.glBindVertexArray(0)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        GL.glUseProgram(0)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+
+    def draw(self, view: _FrameView, framebuffer: int, size: tuple[int, int], render_scale: float) -> None:
+        """A frame shaded at `size` times `render_scale` and drawn over `framebuffer` of `size`."""
+        shaded = self.shade(view, internal_size(size[0], size[1], render_scale))
+        self.upscale(shaded, framebuffer, size)
+
+    def render_offscreen(self, view: _FrameView, size: tuple[int, int], render_scale: float) -> np.ndarray:
+        """A frame of `size`, read back: uint8 (height, width, 3), row 0 at the top."""
+        GL = _gl()
+        width, height = size
+        shaded_size = internal_size(width, height, render_scale)
+        source = self.shade(view, shaded_size)
+        if shaded_size != (width, height):
+            output = self._target("output", size, depth=False)
+            self.upscale(source, output.framebuffer, size)
+            source = output
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, source.framebuffer)
+        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        data = GL.glReadPixels(0, 0, width, height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, 0)
+        return np.ascontiguousarray(np.flip(np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3), axis=0))
 
 
-def _build_scene(pyrender, atmosphere: PreviewAtmosphere) -> _PreviewScene:
-    centre = np.eye(4)
-    centre[2, 3] = -atmosphere.bottom_radius_m
-    scene = pyrender.Scene(bg_color=np.array([0.0, 0.0, 0.0, 1.0]), ambient_light=np.zeros(3))
-    meshes = (
-        ("planet", _icosphere(atmosphere.bottom_radius_m, circumscribed=False), False),
-        ("atmosphere", _icosphere(atmosphere.top_radius_m, circumscribed=True), True),
-        ("space", _icosphere(SPACE_RADIUS_IN_TOP_RADII * atmosphere.top_radius_m, circumscribed=True), True),
-    )
-    nodes = {}
-    for name, mesh, double_sided in meshes:
-        material = pyrender.MetallicRoughnessMaterial(name=name, doubleSided=double_sided)
-        nodes[name] = scene.add(pyrender.Mesh.from_trimesh(mesh, material=material, smooth=False), name=name,
-                                pose=centre)
-    camera = pyrender.PerspectiveCamera(yfov=math.radians(45.0), znear=1.0, zfar=None)
-    camera_node = scene.add(camera, name="camera", pose=np.eye(4))
-    return _PreviewScene(scene=scene, camera=camera, camera_node=camera_node, space_node=nodes["space"],
-                         atmosphere=atmosphere)
+# ====================================================================== offscreen contexts
+@functools.lru_cache(maxsize=None)
+def _context_only_egl_platform():
+    """pyrender's EGLPlatform, except that deleting a context leaves the EGL display initialised.
+
+    Every EGL context of a process lives on the same EGLDisplay (eglGetDisplay returns one
+    display per device), and pyrender's EGLPlatform.delete_context calls eglTerminate on it,
+    which pulls the display from under every other context still open: closing one preview
+    renderer would break all the others. This one destroys its own context only; the display
+    stays initialised, for the renderers still open and for later ones, until the process ends
+    (eglInitialize of an initialised display is a no-op, so each new context just uses it).
+    """
+    from pyrender.platforms.egl import EGLPlatform
+
+    class ContextOnlyEGLPlatform(EGLPlatform):
+        def delete_context(self):
+            from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglDestroyContext, eglMakeCurrent
+
+            if self._egl_display is None:
+                return
+            if self._egl_context is not None:
+                # Release the thread's current context (each renderer makes its own current
+                # before it draws), then destroy ours; never eglTerminate the shared display.
+                eglMakeCurrent(self._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+                eglDestroyContext(self._egl_display, self._egl_context)
+                self._egl_context = None
+            self._egl_display = None
+
+    return ContextOnlyEGLPlatform
+
+
+class _OffscreenContext:
+    """A GL context of its own for one offscreen renderer: EGL (PYOPENGL_PLATFORM=egl, the
+    default; Mesa's llvmpipe works without a GPU) or OSMesa, through pyrender's platforms."""
+
+    def __init__(self, width: int = 8, height: int = 8):
+        _import_pyrender(offscreen=True)
+        name = os.environ.get("PYOPENGL_PLATFORM")
+        if name == "egl":
+            from pyrender.platforms import egl
+
+            device = egl.get_device_by_index(int(os.environ.get("EGL_DEVICE_ID", "0")))
+            platform = _context_only_egl_platform()(width, height, device=device)
+        elif name == "osmesa":
+            from pyrender.platforms.osmesa import OSMesaPlatform  # each context its own buffer
+
+            platform = OSMesaPlatform(width, height)
+        else:
+            raise RuntimeError(f"offscreen previews need PYOPENGL_PLATFORM=egl or osmesa, not {name!r}")
+        platform.init_context()
+        self._platform = platform
+
+    def make_current(self) -> None:
+        self._platform.make_current()
+
+    def delete(self) -> None:
+        self._platform.delete_context()
 
 
 # ====================================================================== offscreen rendering
 def _check_camera_position(position_m, atmosphere: PreviewAtmosphere) -> None:
-    """The camera must be above the ground and well inside the space sphere."""
+    """The camera must be above the ground and not too far away."""
     r = float(np.linalg.norm(np.asarray(position_m) - np.array([0.0, 0.0, -atmosphere.bottom_radius_m])))
     if r < atmosphere.bottom_radius_m:
         raise OptionError(f"camera_position_m {tuple(float(x) for x in position_m)} is "
                           f"{atmosphere.bottom_radius_m - r:.1f} m below the ground (the planet centre is at "
                           f"(0, 0, -{atmosphere.bottom_radius_m:g}) m); valid: altitude >= 0")
-    limit = 0.5 * SPACE_RADIUS_IN_TOP_RADII * atmosphere.top_radius_m
+    limit = MAX_CAMERA_DISTANCE_IN_TOP_RADII * atmosphere.top_radius_m
     if r > limit:
         raise OptionError(f"camera_position_m is {r:.4g} m from the planet centre; valid: at most {limit:.4g} m")
 
@@ -907,64 +1159,68 @@ class PreviewRenderer:
             image = renderer.render(camera_position_m=(0, 0, 100), look_at_m=(1e4, 0, 100),
                                     fov_deg=90, sun_direction=(0, 0.5, 0.87))
 
-    The first `render` compiles the shaders (slow on software GL); later ones only draw.
+    `render_scale` (default 1: every output pixel shaded) shades the frame at round(width s) x
+    round(height s) pixels and upscales it bilinearly to width x height (see the module notes);
+    `render(..., render_scale=...)` overrides it for one frame. The first `render` compiles the
+    shaders (slow on software GL); later ones only draw. Each renderer has its own GL context;
+    closing one leaves the others working.
     """
 
     def __init__(self, params: AtmosphereParameters, tables: Mapping[str, Any], *, width: int = 800,
                  height: int = 600, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
-                 ground_albedo=None):
+                 ground_albedo=None, render_scale: float = 1.0):
         self.width, self.height = _checked_size(width, height)
-        pyrender = _import_pyrender(offscreen=True)
-        _, cache_class = _make_program_classes()
+        self.render_scale = checked_render_scale(render_scale)
         self._gl_state = _AtmosphereGL()
+        self._atmosphere: PreviewAtmosphere | None = None
+        self._context: _OffscreenContext | None = None
         self.set_tables(params, tables, rgb_channels=rgb_channels, solar_irradiance=solar_irradiance,
                         ground_albedo=ground_albedo)
-        self._pyrender = pyrender
-        self._renderer = pyrender.OffscreenRenderer(self.width, self.height)
-        self._renderer._renderer._program_cache = cache_class(self._gl_state)
-        self._scene = _build_scene(pyrender, self._gl_state.pending[0])
+        self._context = _OffscreenContext(self.width, self.height)
 
     def set_tables(self, params: AtmosphereParameters, tables: Mapping[str, Any], *,
                    rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None, ground_albedo=None) -> None:
         """Replace the atmosphere (uploaded at the next frame). The planet's radii must not change."""
         atmosphere = preview_atmosphere(params, tables, rgb_channels, solar_irradiance=solar_irradiance,
                                         ground_albedo=ground_albedo)
-        current = getattr(self, "_scene", None)
-        if current is not None and (current.atmosphere.bottom_radius_km, current.atmosphere.top_radius_km) != (
+        current = self._atmosphere
+        if current is not None and (current.bottom_radius_km, current.top_radius_km) != (
                 atmosphere.bottom_radius_km, atmosphere.top_radius_km):
             raise OptionError("set_tables cannot change the planet's radii; make a new PreviewRenderer")
         self._gl_state.set(atmosphere, prepare_tables(tables, rgb_channels))
+        self._atmosphere = atmosphere
 
     def render(self, *, camera_position_m, look_at_m, up=(0.0, 0.0, 1.0), fov_deg: float, sun_direction,
-               exposure: float = 10.0) -> np.ndarray:
+               exposure: float = 10.0, render_scale: float | None = None) -> np.ndarray:
         """One frame, uint8 (height, width, 3), row 0 at the top."""
-        if self._renderer is None:
+        if self._context is None:
             raise RuntimeError("this PreviewRenderer is closed")
+        scale = self.render_scale if render_scale is None else checked_render_scale(render_scale)
         pose = look_at_pose(camera_position_m, look_at_m, up)
-        _check_camera_position(pose[:3, 3], self._scene.atmosphere)
-        self._scene.set_view(pose, vertical_fov_rad(fov_deg, self.width, self.height), self.width / self.height)
-        self._gl_state.sun_direction = _unit_vector("sun_direction", sun_direction)
-        self._gl_state.exposure = float(exposure)
-        color, _ = self._renderer.render(self._scene.scene)
-        return np.ascontiguousarray(color[..., :3])
+        _check_camera_position(pose[:3, 3], self._atmosphere)
+        tan_half_y = math.tan(vertical_fov_rad(fov_deg, self.width, self.height) / 2.0)
+        view = _frame_view(self._atmosphere, pose, math.tan(math.radians(fov_deg) / 2.0), tan_half_y, sun_direction,
+                           exposure)
+        self._context.make_current()
+        return self._gl_state.render_offscreen(view, (self.width, self.height), scale)
 
     def gl_info(self) -> dict[str, str]:
         """GL_RENDERER, GL_VERSION and GL_SHADING_LANGUAGE_VERSION of this renderer's context."""
-        GL = _gl()
-        self._renderer._platform.make_current()
-        try:
-            return {name: GL.glGetString(getattr(GL, f"GL_{name}")).decode()
-                    for name in ("RENDERER", "VERSION", "SHADING_LANGUAGE_VERSION")}
-        finally:
-            self._renderer._platform.make_uncurrent()
+        if self._context is None:
+            raise RuntimeError("this PreviewRenderer is closed")
+        self._context.make_current()
+        return _gl_strings()
 
     def close(self) -> None:
-        if self._renderer is None:
+        """Free this renderer's GL objects and context (other renderers are not affected)."""
+        if self._context is None:
             return
-        self._renderer._platform.make_current()
-        self._gl_state.delete_textures()
-        self._renderer.delete()  # deletes the programs and the context
-        self._renderer = None
+        try:
+            self._context.make_current()
+            self._gl_state.delete()
+        finally:
+            self._context.delete()
+            self._context = None
 
     def __enter__(self):
         return self
@@ -972,20 +1228,34 @@ class PreviewRenderer:
     def __exit__(self, *exc):
         self.close()
 
+    def __del__(self):  # a renderer never closed frees its context when collected
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _gl_strings() -> dict[str, str]:
+    GL = _gl()
+    return {name: GL.glGetString(getattr(GL, f"GL_{name}")).decode()
+            for name in ("RENDERER", "VERSION", "SHADING_LANGUAGE_VERSION")}
+
 
 def render_preview_frame(params: AtmosphereParameters, tables: Mapping[str, Any], *, camera_position_m, look_at_m,
                          up=(0.0, 0.0, 1.0), fov_deg: float, sun_direction, width: int = 800, height: int = 600,
                          exposure: float = 10.0, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
-                         ground_albedo=None) -> tuple[np.ndarray, float]:
+                         ground_albedo=None, render_scale: float = 1.0) -> tuple[np.ndarray, float]:
     """One offscreen frame, uint8 (height, width, 3), and the seconds it took to render.
 
     The seconds exclude creating the context, uploading the tables and compiling the shaders
-    (a first, untimed frame does those), and include reading the frame back.
+    (a first, untimed frame does those), and include reading the frame back. `render_scale`
+    < 1 shades fewer pixels and upscales (see PreviewRenderer); the default 1 shades them all.
     """
     view = dict(camera_position_m=camera_position_m, look_at_m=look_at_m, up=up, fov_deg=fov_deg,
                 sun_direction=sun_direction, exposure=exposure)
     with PreviewRenderer(params, tables, width=width, height=height, rgb_channels=rgb_channels,
-                         solar_irradiance=solar_irradiance, ground_albedo=ground_albedo) as renderer:
+                         solar_irradiance=solar_irradiance, ground_albedo=ground_albedo,
+                         render_scale=render_scale) as renderer:
         renderer.render(**view)
         start = time.perf_counter()
         image = renderer.render(**view)
@@ -997,7 +1267,7 @@ def preview_frame_rate(params: AtmosphereParameters, tables: Mapping[str, Any], 
                        camera_position_m=(0.0, 0.0, 1000.0), look_at_m=(100e3, 0.0, 1000.0), up=(0.0, 0.0, 1.0),
                        fov_deg: float = 90.0, sun_zenith_deg: float = 70.0, width: int = 800, height: int = 600,
                        exposure: float = 10.0, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
-                       ground_albedo=None) -> float:
+                       ground_albedo=None, render_scale: float = 1.0) -> float:
     """Frames per second of the offscreen preview over `n_frames` frames (the Sun turning in
     azimuth from frame to frame), after one untimed frame that compiles the shaders."""
     if int(n_frames) != n_frames or n_frames < 1:
@@ -1010,7 +1280,8 @@ def preview_frame_rate(params: AtmosphereParameters, tables: Mapping[str, Any], 
 
     view = dict(camera_position_m=camera_position_m, look_at_m=look_at_m, up=up, fov_deg=fov_deg, exposure=exposure)
     with PreviewRenderer(params, tables, width=width, height=height, rgb_channels=rgb_channels,
-                         solar_irradiance=solar_irradiance, ground_albedo=ground_albedo) as renderer:
+                         solar_irradiance=solar_irradiance, ground_albedo=ground_albedo,
+                         render_scale=render_scale) as renderer:
         renderer.render(sun_direction=sun(0), **view)
         start = time.perf_counter()
         for i in range(int(n_frames)):
@@ -1022,16 +1293,15 @@ def preview_frame_rate(params: AtmosphereParameters, tables: Mapping[str, Any], 
 def gl_context_available() -> tuple[bool, str]:
     """Whether an offscreen GL context can be created here, and the renderer string or the reason."""
     try:
-        pyrender = _import_pyrender(offscreen=True)
-        renderer = pyrender.OffscreenRenderer(8, 8)
+        context = _OffscreenContext(8, 8)
     except Exception as error:  # any failure means "no GL here"
         return False, f"{type(error).__name__}: {error}"
     try:
-        renderer._platform.make_current()
-        GL = _gl()
-        info = f"{GL.glGetString(GL.GL_RENDERER).decode()} / {GL.glGetString(GL.GL_VERSION).decode()}"
+        context.make_current()
+        strings = _gl_strings()
+        info = f"{strings['RENDERER']} / {strings['VERSION']}"
     finally:
-        renderer.delete()
+        context.delete()
     return True, info
 
 
@@ -1047,8 +1317,8 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
                camera_position_m=None, look_at_m=None, up=(0.0, 0.0, 1.0), view_center_m=None,
                fov_deg: float = 50.0, sun_zenith_deg: float = 60.0, sun_azimuth_deg: float = 135.0,
                width: int = 1024, height: int = 768, exposure: float = 10.0, solar_irradiance=None,
-               ground_albedo=None, close_after_s: float | None = None, screenshot_path=None,
-               on_start: Callable[[Any], None] | None = None,
+               ground_albedo=None, render_scale: float = VIEWER_RENDER_SCALE, close_after_s: float | None = None,
+               screenshot_path=None, on_start: Callable[[Any], None] | None = None,
                report: Callable[[str], None] | None = None) -> dict[str, Any]:
     """An interactive preview window (pyrender's Viewer); returns when the window closes.
 
@@ -1057,12 +1327,17 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
     start (unless `tables` is given) and on each reload; a failing reload keeps the old tables
     and shows the error.
 
+    `render_scale` (default VIEWER_RENDER_SCALE = 0.5): the window is shaded at this share of
+    its resolution per axis and upscaled bilinearly (the sky and the aerial perspective are
+    smooth; software GL reaches interactive rates only so); 1 shades every pixel.
+
     Controls: mouse = pyrender's trackball (left drag orbits about `view_center_m`, default
     the look-at point; wheel or right drag zooms; shift/middle drag pans; ctrl drag rolls);
     arrow keys or j/l (azimuth) and i/k (zenith) move the Sun; p reloads the parameters;
-    +/- change the exposure; z resets the view; q quits. The window caption shows the frame
-    rate, the render time of a frame, the Sun's angles, the exposure and the last key's effect
-    (not a text overlay: pyrender 0.1.45's font loading fails with current freetype).
+    +/- change the exposure; x toggles between `render_scale` and full resolution; z resets
+    the view; q quits. The window caption shows the frame rate, the render time of a frame,
+    the Sun's angles, the exposure, the render scale and the last key's effect (not a text
+    overlay: pyrender 0.1.45's font loading fails with current freetype).
 
     The default view is from space, 2.5 planet radii from the planet's centre, orbiting it.
     `close_after_s` closes the window by itself (for tests and benchmarks), `screenshot_path`
@@ -1070,7 +1345,8 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
     (to script it: dispatch key or mouse events), `report` receives the reload messages
     (default: stderr). Returns {'frames', 'fps', 'render_ms'} measured over the session (the
     first frame, which compiles the shaders, not counted) and the final 'sun_zenith_deg',
-    'sun_azimuth_deg', 'exposure', 'reloads' (successful reloads) and 'camera_position_m'.
+    'sun_azimuth_deg', 'exposure', 'render_scale', 'reloads' (successful reloads) and
+    'camera_position_m'.
 
     Needs an X display and a process in which PyOpenGL was not imported for EGL.
     """
@@ -1078,18 +1354,16 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
     import pyglet
     from pyrender.trackball import Trackball
 
-    _, cache_class = _make_program_classes()
     params_path = Path(params_path)
     params = AtmosphereParameters.load(params_path)
     if tables is None:
         tables = reload_tables(params)
     width, height = _checked_size(width, height)
+    scales = [checked_render_scale(render_scale), 1.0]  # [current, the other one of the x key]
     overrides = dict(solar_irradiance=solar_irradiance, ground_albedo=ground_albedo)
     atmosphere = preview_atmosphere(params, tables, rgb_channels, **overrides)
     gl_state = _AtmosphereGL()
     gl_state.set(atmosphere, prepare_tables(tables, rgb_channels))
-    gl_state.exposure = float(exposure)
-    scene = _build_scene(pyrender, atmosphere)
     centre = np.array([0.0, 0.0, -atmosphere.bottom_radius_m])
     if camera_position_m is None:
         camera_position_m = centre + 2.5 * atmosphere.bottom_radius_m * np.array([0.0, -0.94, 0.34])
@@ -1098,18 +1372,21 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
     if view_center_m is None:
         view_center_m = look_at_m
     pose = look_at_pose(camera_position_m, look_at_m, up)
-    scene.set_view(pose, vertical_fov_rad(fov_deg, width, height), None)
+    # The scene holds only the camera: the frame is drawn by _AtmosphereGL, not by pyrender.
+    scene = pyrender.Scene(bg_color=np.array([0.0, 0.0, 0.0, 1.0]), ambient_light=np.zeros(3))
+    scene.add(pyrender.PerspectiveCamera(yfov=vertical_fov_rad(fov_deg, width, height), znear=1.0, zfar=None),
+              name="camera", pose=pose)
     say = report or (lambda message: print(message, file=sys.stderr))
     stats = {"frames": 0, "render_seconds": 0.0, "start": None, "reloads": 0, "camera": pose[:3, 3].copy()}
     sun_angles = [float(sun_zenith_deg), float(sun_azimuth_deg)]
+    view_state = {"exposure": float(exposure)}
     key = pyglet.window.key
 
     class AtmosphereViewer(pyrender.Viewer):
-        """pyrender's Viewer drawing the atmosphere, with Sun / reload / exposure keys and a
-        frame-rate caption."""
+        """pyrender's Viewer (window, trackball) drawing the atmosphere with _AtmosphereGL, with
+        Sun / reload / exposure / render-scale keys and a frame-rate caption."""
 
         def _init_and_start_app(self):
-            self._renderer._program_cache = cache_class(gl_state)
             self._fps, self._caption_time, self._frames_since_caption = 0.0, 0.0, 0
             self._note, self._note_until = "", 0.0
             self._screenshot_pending = False
@@ -1120,8 +1397,8 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
             super()._init_and_start_app()
 
         def _reset_view(self):
-            # pyrender scales panning with the scene's bounding box, which the space sphere makes
-            # 100 planets wide; scale it with the distance to the orbit centre instead.
+            # pyrender scales panning with the scene's bounding box, which is empty here; scale
+            # it with the distance to the orbit centre instead.
             super()._reset_view()
             distance = float(np.linalg.norm(self._default_camera_pose[:3, 3] - np.asarray(view_center_m)))
             self._trackball = Trackball(self._default_camera_pose, self.viewport_size, max(distance, 1000.0),
@@ -1133,20 +1410,27 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
             else:  # the next frame saves itself from the back buffer, then the window closes
                 self._screenshot_pending = True
 
+        def _frame_size(self) -> tuple[int, int]:
+            return tuple(int(v) for v in self.get_framebuffer_size())
+
         def _render(self):
             camera_pose = self._trackball.pose
-            # Keep the camera between 1 m above the ground and the space sphere.
+            # Keep the camera between 1 m above the ground and MAX_CAMERA_DISTANCE_IN_TOP_RADII.
             offset = camera_pose[:3, 3] - centre
             r = float(np.linalg.norm(offset))
-            r_ok = min(max(r, atmosphere.bottom_radius_m + 1.0), 0.5 * SPACE_RADIUS_IN_TOP_RADII * atmosphere.top_radius_m)
+            r_ok = min(max(r, atmosphere.bottom_radius_m + 1.0),
+                       MAX_CAMERA_DISTANCE_IN_TOP_RADII * atmosphere.top_radius_m)
             if r_ok != r and r > 0.0:
                 camera_pose[:3, 3] = centre + offset * (r_ok / r)  # the trackball's own pose, moved
+            self._camera_node.matrix = camera_pose.copy()
             stats["camera"] = camera_pose[:3, 3].copy()
-            scene.update_for_camera(camera_pose[:3, 3], self._camera_node.camera)
-            gl_state.sun_direction = sun_direction_from_angles(*sun_angles)
+            frame_width, frame_height = self._frame_size()
+            tan_half_y = math.tan(self._default_persp_cam.yfov / 2.0)
+            view = _frame_view(atmosphere, camera_pose, tan_half_y * frame_width / frame_height, tan_half_y,
+                               sun_direction_from_angles(*sun_angles), view_state["exposure"])
             GL = _gl()
             start = time.perf_counter()
-            super()._render()
+            gl_state.draw(view, 0, (frame_width, frame_height), scales[0])
             GL.glFinish()
             now = time.perf_counter()
             if stats["start"] is None:
@@ -1162,7 +1446,7 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
                 note = f"  |  {self._note}" if now < self._note_until else ""
                 self.set_caption(f"atmos-warp preview: {self._fps:.1f} fps, {1e3 * (now - start):.0f} ms/frame  |  "
                                  f"sun zenith {sun_angles[0]:.0f} azimuth {sun_angles[1]:.0f} deg  |  "
-                                 f"exposure {gl_state.exposure:.3g}{note}")
+                                 f"exposure {view_state['exposure']:.3g}  |  render scale {scales[0]:g}{note}")
                 self._caption_time, self._frames_since_caption = now, 0
 
         def on_draw(self):
@@ -1174,8 +1458,7 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
             if self.run_in_thread:
                 self.render_lock.acquire()
             self.switch_to()
-            self.clear()
-            self._render()
+            self._render()  # covers every pixel of the window: no clear needed
             if self._screenshot_pending:
                 self._save_back_buffer(screenshot_path)
                 self._screenshot_pending = False
@@ -1183,11 +1466,17 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
             if self.run_in_thread:
                 self.render_lock.release()
 
+        def on_close(self):
+            if self._renderer is not None:  # the context is still there: free our GL objects
+                self.switch_to()
+                gl_state.delete()
+            super().on_close()
+
         def _save_back_buffer(self, path):
             from PIL import Image
 
             GL = _gl()
-            w, h = self._renderer.viewport_width, self._renderer.viewport_height
+            w, h = self._frame_size()
             GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, 0)
             GL.glReadBuffer(GL.GL_BACK)
             GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
@@ -1210,13 +1499,18 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
                     sun_angles[0] = min(max(sun_angles[0] + step, 0.0), 180.0)
                 self._message(f"Sun zenith {sun_angles[0]:.0f}, azimuth {sun_angles[1]:.0f} deg")
             elif symbol in (key.PLUS, key.EQUAL, key.NUM_ADD):
-                gl_state.exposure *= 1.25
-                self._message(f"exposure {gl_state.exposure:.3g}")
+                view_state["exposure"] *= 1.25
+                self._message(f"exposure {view_state['exposure']:.3g}")
             elif symbol in (key.MINUS, key.NUM_SUBTRACT):
-                gl_state.exposure /= 1.25
-                self._message(f"exposure {gl_state.exposure:.3g}")
+                view_state["exposure"] /= 1.25
+                self._message(f"exposure {view_state['exposure']:.3g}")
+            elif symbol == key.X:
+                scales.reverse()
+                self._message(f"render scale {scales[0]:g}")
             elif symbol == key.P:
                 self._reload()
+            elif symbol == key.O:  # pyrender's orthographic camera: the shading is a pinhole's
+                self._message("orthographic view not available")
             else:
                 super().on_key_press(symbol, modifiers)
 
@@ -1226,7 +1520,7 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
                 new_tables = reload_tables(new_params)
                 new_atmosphere = preview_atmosphere(new_params, new_tables, rgb_channels, **overrides)
                 if (new_atmosphere.bottom_radius_km, new_atmosphere.top_radius_km) != (
-                        scene.atmosphere.bottom_radius_km, scene.atmosphere.top_radius_km):
+                        atmosphere.bottom_radius_km, atmosphere.top_radius_km):
                     raise OptionError("the planet's radii changed; restart the viewer to see a new planet size")
                 gl_state.set(new_atmosphere, prepare_tables(new_tables, rgb_channels))
             except Exception as error:  # keep the old tables; show why
@@ -1237,15 +1531,15 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
             self._message(f"reloaded {params_path.name}")
             say(f"reloaded {params_path}")
 
-    AtmosphereViewer(scene.scene, viewport_size=(width, height), window_title="atmos-warp preview",
+    AtmosphereViewer(scene, viewport_size=(width, height), window_title="atmos-warp preview",
                      refresh_rate=60.0, view_center=np.asarray(view_center_m, dtype=np.float64),
                      use_raymond_lighting=False, use_direct_lighting=False)
     frames = stats["frames"]
     render_s = stats["render_seconds"]
     return {"frames": float(frames), "fps": frames / render_s if render_s > 0 else 0.0,
             "render_ms": 1e3 * render_s / frames if frames else 0.0, "sun_zenith_deg": sun_angles[0],
-            "sun_azimuth_deg": sun_angles[1], "exposure": gl_state.exposure, "reloads": float(stats["reloads"]),
-            "camera_position_m": [float(x) for x in stats["camera"]]}
+            "sun_azimuth_deg": sun_angles[1], "exposure": view_state["exposure"], "render_scale": scales[0],
+            "reloads": float(stats["reloads"]), "camera_position_m": [float(x) for x in stats["camera"]]}
 
 
 # ====================================================================== command line
@@ -1281,6 +1575,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.add_argument("--fov-deg", type=float, default=60.0)
         p.add_argument("--sun-zenith-deg", type=float, default=60.0)
         p.add_argument("--sun-azimuth-deg", type=float, default=135.0)
+        p.add_argument("--render-scale", type=float, default=None,
+                       help=f"shade at this share of the resolution and upscale (default: 1 offscreen, "
+                            f"{VIEWER_RENDER_SCALE:g} in the window)")
 
     view = sub.add_parser("view", help="interactive window")
     common(view)
@@ -1308,18 +1605,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = run_viewer(args.params, reload_tables, rgb_channels=args.rgb_channels, fov_deg=args.fov_deg,
                             sun_zenith_deg=args.sun_zenith_deg, sun_azimuth_deg=args.sun_azimuth_deg,
                             width=args.width, height=args.height, exposure=args.exposure,
-                            close_after_s=args.close_after_s, screenshot_path=args.screenshot)
+                            close_after_s=args.close_after_s, screenshot_path=args.screenshot,
+                            render_scale=VIEWER_RENDER_SCALE if args.render_scale is None else args.render_scale)
         print(f"viewer: {result['frames']:.0f} frames, {result['fps']:.1f} fps, {result['render_ms']:.1f} ms/frame")
         return 0
     if not args.tables:
         raise OptionError(f"{args.command} needs --tables")
     tables = _load_tables_npz(args.tables)
+    offscreen_scale = 1.0 if args.render_scale is None else args.render_scale
     sun = sun_direction_from_angles(args.sun_zenith_deg, args.sun_azimuth_deg)
     if args.command == "frame":
         image, seconds = render_preview_frame(params, tables, camera_position_m=args.camera_m,
                                               look_at_m=args.look_at_m, fov_deg=args.fov_deg, sun_direction=sun,
                                               width=args.width, height=args.height, exposure=args.exposure,
-                                              rgb_channels=args.rgb_channels)
+                                              rgb_channels=args.rgb_channels, render_scale=offscreen_scale)
         from PIL import Image
 
         Image.fromarray(image).save(args.output)
@@ -1327,8 +1626,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     fps = preview_frame_rate(params, tables, n_frames=args.frames, sun_zenith_deg=args.sun_zenith_deg,
                              width=args.width, height=args.height, exposure=args.exposure,
-                             rgb_channels=args.rgb_channels, fov_deg=args.fov_deg)
-    print(f"{fps:.2f} frames per second at {args.width}x{args.height}")
+                             rgb_channels=args.rgb_channels, fov_deg=args.fov_deg, render_scale=offscreen_scale)
+    print(f"{fps:.2f} frames per second at {args.width}x{args.height} (render scale {offscreen_scale:g})")
     return 0
 
 

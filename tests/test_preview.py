@@ -254,6 +254,88 @@ def test_frame_has_requested_size_and_renderer_reuse(gl):
 def test_frame_rate_is_positive(gl):
     fps = preview.preview_frame_rate(earth(), constant_tables(), n_frames=2, width=64, height=48)
     assert fps > 0.0
+    fps = preview.preview_frame_rate(earth(), constant_tables(), n_frames=2, width=64, height=48, render_scale=0.5)
+    assert fps > 0.0
+
+
+def test_render_scale_shades_fewer_pixels_and_upscales_bilinearly(gl):
+    """render_scale 0.5: the frame is the numpy expectation at half the size (same field of
+    view), upscaled with GL_LINEAR to the output size: each output pixel centre (x + 0.5) / W
+    samples the internal image at the same texture coordinate."""
+    params = earth()
+    tables = varying_tables()
+    width, height, scale = 120, 90, 0.5
+    view = dict(camera_position_m=(0.0, 0.0, 500.0), look_at_m=(3e4, 8e4, 1.2e4), fov_deg=100.0,
+                sun_direction=preview.sun_direction_from_angles(70.0, 20.0), exposure=6.0, rgb_channels=(4, 2, 0))
+    image, _ = preview.render_preview_frame(params, tables, width=width, height=height, render_scale=scale, **view)
+    assert image.shape == (height, width, 3)
+    inner_width, inner_height = preview.internal_size(width, height, scale)
+    assert (inner_width, inner_height) == (60, 45)
+    inner = preview.reference_preview_frame(params, tables, width=inner_width, height=inner_height, **view)
+    # GL_LINEAR of the 8-bit internal image at the output pixel centres (row 0 at the top: the
+    # texture's v runs bottom-up, the same linear map flipped).
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    uu, vv = np.meshgrid(u, v)
+    upscaled = preview.sample_texture_2d(inner.image.astype(np.float64), uu, vv)
+    stable = preview.sample_texture_2d(inner.stable[..., None].astype(np.float64), uu, vv)[..., 0] == 1.0
+    assert stable.mean() > 0.8
+    expected = np.rint(upscaled)
+    difference = np.abs(image.astype(int) - expected).max(axis=-1)
+    assert difference[stable].max() <= TOLERANCE + 1, difference[stable].max()  # + the second rounding
+    # And it is not the full-resolution frame: the upscaling is really there.
+    full = preview.reference_preview_frame(params, tables, width=width, height=height, **view)
+    assert np.abs(image.astype(int) - full.image.astype(int)).max() > TOLERANCE + 1
+
+
+def test_render_scale_one_is_the_full_frame(gl):
+    """render_scale 1 (the default of offscreen frames) shades every pixel: the frame equals the
+    default one exactly, and a renderer's own scale is overridden per frame."""
+    params = earth()
+    view = dict(camera_position_m=(0, 0, 100), look_at_m=(1e4, 0, 0), fov_deg=60, sun_direction=(0, 0.5, 0.87))
+    with preview.PreviewRenderer(params, varying_tables(), width=48, height=36, render_scale=0.5) as renderer:
+        assert renderer.render_scale == 0.5
+        half = renderer.render(**view)
+        full = renderer.render(render_scale=1.0, **view)
+    default, _ = preview.render_preview_frame(params, varying_tables(), width=48, height=36, **view)
+    np.testing.assert_array_equal(full, default)
+    assert not np.array_equal(half, full)
+
+
+def test_render_scale_is_checked():
+    for bad in (0.0, -0.5, 1.5, float("nan"), "half"):
+        with pytest.raises(OptionError, match="render_scale"):
+            preview.checked_render_scale(bad)
+    assert preview.internal_size(800, 600, 0.5) == (400, 300)
+    assert preview.internal_size(801, 601, 0.5) == (400, 300)  # round half to even, at least 1 pixel
+    assert preview.internal_size(3, 2, 0.1) == (1, 1)
+
+
+def test_closing_one_renderer_leaves_the_others_working(gl):
+    """All EGL contexts of a process share one EGL display; closing a renderer must not
+    terminate it (pyrender's own EGLPlatform does), so the other renderers keep rendering."""
+    params = earth()
+    view = dict(camera_position_m=(0, 0, 100), look_at_m=(1e4, 0, 0), fov_deg=60, sun_direction=(0, 0.5, 0.87))
+    first = preview.PreviewRenderer(params, constant_tables(), width=40, height=30)
+    second = preview.PreviewRenderer(params, varying_tables(), width=40, height=30)
+    try:
+        first_frame, second_frame = first.render(**view), second.render(**view)
+        assert not np.array_equal(first_frame, second_frame)  # each renderer has its own tables
+        first.close()
+        with pytest.raises(RuntimeError, match="closed"):
+            first.render(**view)
+        np.testing.assert_array_equal(second.render(**view), second_frame)
+        # Opening and closing others (and probing for GL) leaves it working too.
+        available, _ = preview.gl_context_available()
+        assert available
+        with preview.PreviewRenderer(params, constant_tables(), width=40, height=30) as third:
+            np.testing.assert_array_equal(third.render(**view), first_frame)
+        np.testing.assert_array_equal(second.render(**view), second_frame)
+        assert "RENDERER" in second.gl_info()
+    finally:
+        first.close()
+        second.close()
+    second.close()  # closing twice is harmless
 
 
 def test_bad_inputs_are_explained():

@@ -31,17 +31,22 @@ so the median must be <= 1 level (it is 0), the 99th percentile <= 2 levels and 
 the planet's limb (the horizon line seen from the ground), of the top of the atmosphere seen
 from space and of the Sun's limb, where float32 and float64 can put a ray on different sides of
 the edge (ground or sky, sky or space, in or out of the Sun) and the difference is the full
-contrast of the edge. At the horizon seen from 10 m the preview's float32 ray-planet
-discriminant R^2 - (|p|^2 - (p.v)^2) is resolved to ~4 km^2 (the ulp of |p|^2 ~ 4e7 km^2), which
-moves the horizon by ~3e-5 rad: rays that miss the ground by that much are shaded as grazing
-ground hits, 50 to 115 levels darker than the Warp kernel's horizon sky. They are a thin line:
-the test also bounds how many pixels differ by more than 6 levels over the whole frame.
+contrast of the edge; the test also bounds how many pixels differ by more than 6 levels over
+the whole frame.
 
-Measured on llvmpipe (Mesa 22.3.6), 200x150: median 0, 99th percentile 0 or 1, maximum 1 or 2
-levels on the compared pixels of every view, 0 in the Sun's disc; 0.03 % of a frame (one row of
-pixels at the horizon) differs by more. The tolerance does catch real mistakes: the Sun's
-zenith angle off by 0.5 deg in one renderer gives a 99th percentile of 21 levels at sunset and
-4 from space.
+The horizon seen from the ground is then checked on its own (`test_horizon_from_10_m_...`),
+with the same tolerances, on the band of pixels within MARGIN_PX of it: the preview used to
+form the ray-planet discriminant R^2 - (|p|^2 - (p.v)^2) in float32 km, where the ulp of
+|p|^2 ~ 4e7 km^2 is ~4 km^2, which moved the horizon by ~3e-5 rad: from 10 m the rays that miss
+the ground by that much were shaded as grazing ground hits, 50 to 115 levels darker than the
+Warp kernel's horizon sky, in one row of pixels. The shaders now take r^2 - R^2 = h (2R + h)
+from the camera's altitude h (float64 on the CPU), which resolves the horizon to ~1e-7 rad.
+
+Measured on llvmpipe (Mesa 22.3.6), 200x150: median 0, 99th percentile 0, maximum 1 level on
+the compared pixels of every view, 0 in the Sun's disc, and 0 (ground views) or 1 (space) on
+the edge bands, the horizon included. The tolerance does catch real mistakes: the Sun's zenith
+angle off by 0.5 deg in one renderer gives a 99th percentile of 21 levels at sunset and 4 from
+space.
 
 The test skips, with the reason, only when no offscreen GL context can be created.
 """
@@ -125,12 +130,20 @@ def tables():
 
 @pytest.fixture(scope="module")
 def renderer(gl, tables):
-    """One offscreen preview renderer for every view (WIDTH x HEIGHT). One at a time: pyrender's
-    EGL platform terminates the process-wide EGL display when a renderer is deleted, which
-    leaves any other renderer still open without a usable context."""
+    """One offscreen preview renderer for every view (WIDTH x HEIGHT), at render_scale 1 (every
+    pixel shaded, the default of offscreen frames)."""
     mapping = {key: getattr(tables, key) for key in preview.TABLE_KEYS}
     with preview.PreviewRenderer(tables.parameters, mapping, width=WIDTH, height=HEIGHT) as opened:
         yield opened
+
+
+def _angle_from_limb(directions: np.ndarray, position: np.ndarray, radius_m: float, bottom_radius_m: float) -> np.ndarray:
+    """(H, W) angle (rad) of each pixel's ray from the limb of the sphere of `radius_m` (its
+    tangent cone from `position`), the planet centre at (0, 0, -bottom_radius_m)."""
+    to_centre = np.array([0.0, 0.0, -bottom_radius_m]) - position
+    distance = float(np.linalg.norm(to_centre))
+    angle_from_centre = np.arccos(np.clip(directions @ (to_centre / distance), -1.0, 1.0))
+    return angle_from_centre - math.asin(radius_m / distance)
 
 
 def _edge_free_pixels(directions: np.ndarray, position: np.ndarray, sun: np.ndarray, fov_deg: float, width: int,
@@ -139,13 +152,11 @@ def _edge_free_pixels(directions: np.ndarray, position: np.ndarray, sun: np.ndar
     the atmosphere's limb (both only where the camera is outside that sphere) and the Sun's limb."""
     margin = MARGIN_PX * math.radians(fov_deg) / width
     radius_m, top_radius_m = params.bottom_radius_m, params.top_radius_m
-    to_centre = np.array([0.0, 0.0, -radius_m]) - position
-    distance = float(np.linalg.norm(to_centre))
-    angle_from_centre = np.arccos(np.clip(directions @ (to_centre / distance), -1.0, 1.0))
+    distance = float(np.linalg.norm(np.array([0.0, 0.0, -radius_m]) - position))
     keep = np.ones(directions.shape[:2], dtype=bool)
     for sphere in (radius_m, top_radius_m):
         if distance > sphere:
-            keep &= np.abs(angle_from_centre - math.asin(sphere / distance)) > margin
+            keep &= np.abs(_angle_from_limb(directions, position, sphere, radius_m)) > margin
     angle_from_sun = np.arccos(np.clip(directions @ sun, -1.0, 1.0))
     keep &= np.abs(angle_from_sun - params.sun_angular_radius_rad) > margin
     return keep
@@ -233,3 +244,43 @@ def test_sun_disc_agrees_with_the_image_renderer(renderer, tables, sun_zenith_de
           f"levels; all compared pixels max {levels[keep].max()}")
     assert levels[inside].max() <= P99_LEVELS
     assert levels[keep].max() <= MAX_LEVELS
+
+
+#: The ground views whose frame shows the horizon (sun_zenith_30 looks 45 deg up: sky only).
+HORIZON_VIEWS = ("sun_zenith_60", "sun_zenith_80", "sunset", "twilight")
+
+
+@pytest.mark.parametrize("name", HORIZON_VIEWS)
+def test_horizon_from_10_m_agrees_with_the_image_renderer(renderer, tables, name):
+    """The band of pixels within MARGIN_PX of the horizon seen from 10 m (which the test above
+    leaves out) against the Warp renderer, with the same tolerances: the ground/sky decision of
+    the preview is made from r^2 - R^2 = h (2R + h), not from |p|^2 - (p.v)^2 in float32 (see
+    the module notes), so the sky just above the horizon is sky and the ground just below it
+    ground, as in the float64 kernel."""
+    view = VIEWS[name]
+    frame, expected, _, _ = _both_frames(renderer, tables, view)
+    params = tables.parameters
+    position, forward = view["position"], _forward(view["yaw"], view["pitch"])
+    directions = preview.pinhole_view_directions(position, position + 1e5 * forward, (0.0, 0.0, 1.0), view["fov"],
+                                                 WIDTH, HEIGHT)
+    pixel_angle = math.radians(view["fov"]) / WIDTH
+    from_horizon = _angle_from_limb(directions, position, params.bottom_radius_m, params.bottom_radius_m)
+    sun = preview.sun_direction_from_angles(view["sun_zenith"], view["sun_azimuth"])
+    off_sun_limb = np.abs(np.arccos(np.clip(directions @ sun, -1.0, 1.0)) - params.sun_angular_radius_rad) > (
+        MARGIN_PX * pixel_angle)
+    band = (np.abs(from_horizon) <= MARGIN_PX * pixel_angle) & off_sun_limb
+    # The band is the horizon: across the frame (but for the Sun's limb at sunset), ground rays
+    # (inside the limb) and sky rays.
+    assert band.any(axis=0).mean() > 0.9, f"{name}: the horizon does not cross the frame"
+    assert (band & (from_horizon < 0)).sum() >= WIDTH and (band & (from_horizon > 0)).sum() >= WIDTH
+
+    levels = _levels(frame, expected)[band]
+    median, p99, worst = float(np.median(levels)), float(np.percentile(levels, 99)), int(levels.max())
+    print(f"{name} horizon: {band.sum()} pixels within {MARGIN_PX:g} px of it, median {median:g}, p99 {p99:g}, "
+          f"max {worst} levels")
+    rows, cols = np.nonzero(band)
+    row, col = rows[int(np.argmax(levels))], cols[int(np.argmax(levels))]
+    where = f"worst pixel (row {row}, col {col}): preview {frame[row, col]} vs Warp {expected[row, col]}"
+    assert median <= MEDIAN_LEVELS, f"{name}: median {median} levels on the horizon; {where}"
+    assert p99 <= P99_LEVELS, f"{name}: 99th percentile {p99} levels on the horizon; {where}"
+    assert worst <= MAX_LEVELS, f"{name}: max {worst} levels on the horizon; {where}"

@@ -1,81 +1,83 @@
 #version 330 core
-// atmosphere.frag -- per-pixel shading of the preview scene, after Bruneton's
+// atmosphere.frag -- per-pixel shading of the preview, after Bruneton's
 // atmosphere/demo/demo.glsl (Copyright (c) 2017 Eric Bruneton, BSD-3-Clause) without its
 // sphere, shadows and light shafts: a Lambertian spherical planet lit by the Sun and the sky,
 // seen through its atmosphere, the sky, and the solar disc.
 //
-// Why every mesh runs this same shader: the planet and atmosphere meshes are tessellated
-// (flat triangles sit up to ~1 km inside the true spheres), so using the triangle itself as the
-// surface would put the ground kilometres below a camera standing on it. Instead a fragment
-// only tells us that its pixel is to be shaded: the view ray comes from the pixel's position
-// (gl_FragCoord, the pixel centre) through the inverse projection and view matrices, and is
-// intersected with the *exact* spheres, as demo.glsl does with its full-screen quad. Which
-// mesh produced a fragment therefore never changes its colour (not even at a silhouette, where
-// an interpolated surface point would be extrapolated far off the triangle); the meshes only
-// decide which pixels get shaded (the planet mesh is inscribed in the true ground, the shell
-// and space meshes circumscribe their spheres, so together they cover every pixel).
+// Every pixel is a view ray through its centre, cast from the camera and intersected with the
+// exact spheres of the ground and the top of the atmosphere, as demo.glsl does with its
+// full-screen quad. A ray is of one of three kinds, each shaded by its own code:
+//   GROUND  it hits the planet: the ground, lit by GetSunAndSkyIrradiance, seen through the
+//           aerial perspective of GetSkyRadianceToPoint (GetSkyRadianceToGroundPoint);
+//   SKY     it misses the planet and crosses the atmosphere: GetSkyRadiance, and the solar
+//           disc attenuated by the transmittance;
+//   SPACE   it misses the atmosphere (camera in space): black, and the unattenuated solar disc.
+//
+// A frame is four full-screen passes of this file, compiled once per pass with PASS_* defined
+// (render/preview.py inserts the #define after the #version line):
+//   PASS_CLASSIFY  decides each pixel's kind and writes it as the pixel's depth (no colour);
+//   PASS_GROUND, PASS_SKY, PASS_SPACE  draw at the depth of their kind with GL_EQUAL and
+//           early fragment tests, so each pixel is shaded once, by the code of its kind only.
+// One program that branched on the kind would cost every pixel both the ground and the sky
+// code on software GL (Mesa's llvmpipe runs the shader on 8 or 16 pixels at a time and
+// evaluates both sides of every branch, and `discard` does not stop it), which is most of the
+// frame time; the depth test instead drops whole pixel blocks before the shader starts.
 //
 // Units: lengths in km inside the atmosphere functions (like Bruneton's demo with
-// kLengthUnitInMeters = 1000); the world frame of the scene is in metres, with the planet
-// centre at (0, 0, -bottom_radius), so z = 0 is the ground under the origin (x east, y north,
-// z up, docs/conventions.md).
+// kLengthUnitInMeters = 1000); the camera position is given relative to the planet centre, in
+// km, with its altitude above the ground from float64 (camera_altitude), whence the
+// cancellation-free r^2 - R^2 = h (2 R + h) that decides the horizon (see
+// atmosphere_functions.glsl). Directions are in the world frame of render/preview.py (x east,
+// y north, z up at the ground point below the world origin, docs/conventions.md).
 
-// Depth: every fragment gets window depth 0 (glDepthRange(0, 0), see render/preview.py), so the
-// first fragment drawn at a pixel wins; early fragment tests reject the later ones before they
-// are shaded (without this layout Mesa's llvmpipe runs the shader first and tests after).
+#if !defined(PASS_CLASSIFY)
+// Shading passes: the depth test (GL_EQUAL against the classification) before the shader runs.
+// (Mesa's llvmpipe does so anyway for a shader that neither discards nor writes depth; the
+// layout makes it explicit for every implementation.)
 #ifdef GL_ARB_shader_image_load_store
 #extension GL_ARB_shader_image_load_store : enable
 layout(early_fragment_tests) in;
 #endif
+#endif
 
-uniform mat4 V;                  // view matrix (world -> camera), set by pyrender
-uniform mat4 P;                  // projection matrix, set by pyrender
-uniform vec3 cam_pos;            // camera position, metres, world frame, set by pyrender
-uniform vec4 viewport;           // glViewport's x, y, width, height in pixels
-uniform vec3 earth_center;       // planet centre, km, world frame
-uniform vec3 sun_direction;      // unit vector towards the Sun, world frame
-uniform vec2 sun_size;           // (tan(sun angular radius), cos(sun angular radius))
-uniform vec3 ground_albedo;      // Lambertian albedo per channel
-uniform float exposure;          // tone mapping: 1 - exp(-radiance * exposure)
+uniform vec2 viewport_size;       // width and height of the image being shaded, pixels
+uniform vec3 camera;              // camera position relative to the planet centre, km
+uniform float camera_altitude;    // |camera| - bottom_radius, km (computed in float64)
+uniform vec3 view_right;          // camera frame in the world: image right, image up, forward
+uniform vec3 view_up;
+uniform vec3 view_forward;
+uniform vec2 view_tan_half_fov;   // tan of half the horizontal and the vertical field of view
+uniform vec3 sun_direction;       // unit vector towards the Sun, world frame
+uniform vec2 sun_size;            // (tan(sun angular radius), cos(sun angular radius))
+uniform vec3 ground_albedo;       // Lambertian albedo per channel
+uniform float exposure;           // tone mapping: 1 - exp(-radiance * exposure)
+// The window depths the classification writes for each kind (the shading passes draw there).
+uniform vec3 kind_depths;         // (GROUND, SKY, SPACE)
 
 out vec4 frag_color;
 
 #include "atmosphere_functions.glsl"
 
-// Radiance (per channel, W m^-2 sr^-1 nm^-1) reaching camera (km, world frame) along
-// view_direction: the ground with aerial perspective if the ray hits the planet, else the sky
-// and, inside the solar disc, the attenuated Sun.
-vec3 GetViewRayRadiance(vec3 camera, vec3 view_direction) {
-  // Intersection with the planet (demo.glsl): distance along the ray to the first hit.
-  vec3 p = camera - earth_center;
-  float p_dot_v = dot(p, view_direction);
-  float p_dot_p = dot(p, p);
-  float ray_earth_center_squared_distance = p_dot_p - p_dot_v * p_dot_v;
-  float discriminant = bottom_radius * bottom_radius - ray_earth_center_squared_distance;
-  float distance_to_intersection = -p_dot_v - SafeSqrt(discriminant);
+// World direction of the ray through this fragment's pixel centre: a pinhole with square
+// pixels spanning view_tan_half_fov, gl_FragCoord.xy being the pixel centre (x + 0.5, y + 0.5)
+// counted from the bottom-left corner.
+vec3 GetPixelViewDirection() {
+  vec2 ndc = gl_FragCoord.xy / viewport_size * 2.0 - 1.0;
+  return normalize(view_forward + ndc.x * view_tan_half_fov.x * view_right +
+                   ndc.y * view_tan_half_fov.y * view_up);
+}
 
-  if (discriminant >= 0.0 && distance_to_intersection > 0.0) {
-    vec3 point = camera + view_direction * distance_to_intersection;
-    vec3 normal = normalize(point - earth_center);
-    // Light reflected by the ground: albedo / pi times the sun and sky irradiance.
-    vec3 sky_irradiance;
-    vec3 sun_irradiance = GetSunAndSkyIrradiance(point - earth_center, normal, sun_direction,
-                                                 sky_irradiance);
-    vec3 ground_radiance = ground_albedo * (1.0 / PI) * (sun_irradiance + sky_irradiance);
-    // Aerial perspective between the camera and the ground point.
-    vec3 transmittance;
-    vec3 in_scatter = GetSkyRadianceToPoint(camera - earth_center, point - earth_center,
-                                            sun_direction, transmittance);
-    return ground_radiance * transmittance + in_scatter;
-  }
+// The camera's r and rho2 = r^2 - R^2, both from its altitude h: R + h and h (2 R + h).
+float CameraRadius() { return bottom_radius + camera_altitude; }
+float CameraRho2() { return camera_altitude * (2.0 * bottom_radius + camera_altitude); }
 
-  vec3 transmittance;
-  vec3 radiance = GetSkyRadiance(camera - earth_center, view_direction, sun_direction,
-                                 transmittance);
-  if (dot(view_direction, sun_direction) > sun_size.y) {
-    radiance = radiance + transmittance * GetSolarRadiance();
-  }
-  return radiance;
+// Distance along view_direction to the ground (demo.glsl's ray-planet intersection), or a
+// negative value if the ray does not hit it. The nearer root -p.v - sqrt((p.v)^2 - rho2) is
+// computed as rho2 / (-p.v + sqrt(...)), without cancellation.
+float DistanceToGround(float r_mu, float rho2) {
+  float discriminant = r_mu * r_mu - rho2;
+  float far_root = -r_mu + SafeSqrt(discriminant);
+  return discriminant >= 0.0 && r_mu < 0.0 ? rho2 / far_root : -1.0;
 }
 
 // The sRGB transfer function (IEC 61966-2-1), per channel, for values in [0, 1].
@@ -85,20 +87,52 @@ vec3 EncodeSrgb(vec3 linear) {
   return mix(high, low, vec3(lessThanEqual(linear, vec3(0.0031308))));
 }
 
-// World direction of the ray through this fragment's pixel centre. With the camera looking
-// along its -z, the point of view-space depth z = -1 that projects to normalised device
-// coordinates (x_ndc, y_ndc) is ((x_ndc + P[2][0]) / P[0][0], (y_ndc + P[2][1]) / P[1][1], -1)
-// (GLSL indexes matrices [column][row]); the view matrix's rotation, transposed, takes it to
-// the world frame.
-vec3 GetPixelViewDirection() {
-  vec2 ndc = (gl_FragCoord.xy - viewport.xy) / viewport.zw * 2.0 - 1.0;
-  vec3 camera_ray = vec3((ndc.x + P[2][0]) / P[0][0], (ndc.y + P[2][1]) / P[1][1], -1.0);
-  return normalize(transpose(mat3(V)) * camera_ray);
+void WriteColor(vec3 radiance) {
+  vec3 tone_mapped = vec3(1.0) - exp(-radiance * exposure);
+  frag_color = vec4(EncodeSrgb(clamp(tone_mapped, 0.0, 1.0)), 1.0);
 }
 
 void main() {
   vec3 view_direction = GetPixelViewDirection();
-  vec3 radiance = GetViewRayRadiance(cam_pos / 1000.0, view_direction);
-  vec3 tone_mapped = vec3(1.0) - exp(-radiance * exposure);
-  frag_color = vec4(EncodeSrgb(clamp(tone_mapped, 0.0, 1.0)), 1.0);
+  float r = CameraRadius();
+  float rho2 = CameraRho2();
+  float r_mu = dot(camera, view_direction);
+  float distance_to_ground = DistanceToGround(r_mu, rho2);
+
+#if defined(PASS_CLASSIFY)
+  float depth = distance_to_ground > 0.0 ? kind_depths.x :
+      (RayMissesAtmosphere(r, rho2, r_mu) ? kind_depths.z : kind_depths.y);
+  gl_FragDepth = depth;
+  frag_color = vec4(0.0);  // colour writes are masked in this pass
+
+#elif defined(PASS_GROUND)
+  // The ground point, on the sphere of radius R: rho2 = 0 there exactly.
+  vec3 point = camera + view_direction * distance_to_ground;
+  vec3 normal = normalize(point);
+  // Light reflected by the ground: albedo / pi times the sun and sky irradiance.
+  vec3 sky_irradiance;
+  vec3 sun_irradiance = GetSunAndSkyIrradiance(point, bottom_radius, 0.0, normal, sun_direction,
+                                               sky_irradiance);
+  vec3 ground_radiance = ground_albedo * (1.0 / PI) * (sun_irradiance + sky_irradiance);
+  // Aerial perspective between the camera and the ground point.
+  vec3 transmittance;
+  vec3 in_scatter = GetSkyRadianceToGroundPoint(camera, r, rho2, view_direction,
+                                                distance_to_ground, sun_direction, transmittance);
+  WriteColor(ground_radiance * transmittance + in_scatter);
+
+#elif defined(PASS_SKY)
+  vec3 transmittance;
+  vec3 radiance = GetSkyRadiance(camera, r, rho2, view_direction, sun_direction, transmittance);
+  if (dot(view_direction, sun_direction) > sun_size.y) {
+    radiance = radiance + transmittance * GetSolarRadiance();
+  }
+  WriteColor(radiance);
+
+#elif defined(PASS_SPACE)
+  bool in_sun = dot(view_direction, sun_direction) > sun_size.y;
+  WriteColor(in_sun ? GetSolarRadiance() : vec3(0.0));
+
+#else
+#error "compile atmosphere.frag with one of PASS_CLASSIFY, PASS_GROUND, PASS_SKY, PASS_SPACE"
+#endif
 }

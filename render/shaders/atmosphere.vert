@@ -1,19 +1,18 @@
 #version 330 core
-// atmosphere.vert -- the vertex shader of every mesh of the preview scene (planet, atmosphere
-// shell, space sphere). It only places the mesh on screen: which pixels get shaded. All the
-// shading is per-pixel ray casting in atmosphere.frag, from the pixel's own view ray.
+// atmosphere.vert -- one full-screen triangle, for every pass of a preview frame (the
+// classification, the three shading passes of atmosphere.frag, and the upscaling of
+// upscale.frag). No vertex buffer: the corners come from gl_VertexID, (-1, -1), (3, -1) and
+// (-1, 3) in normalised device coordinates, a triangle that covers the whole viewport with no
+// interior edge, so each pixel is rasterised exactly once per pass (a tessellated mesh shades
+// a pixel block once per triangle that touches it, on software rasterisers such as llvmpipe).
 //
-// pyrender binds the vertex positions at location 0 and, for instancing, one model matrix per
-// instance at location INST_M_LOC (a define pyrender substitutes into the source; it follows
-// the locations of whatever other attributes the mesh has, such as normals).
+// pass_depth is the normalised device z of the triangle: the shading passes of atmosphere.frag
+// draw at the depth the classification pass wrote for their kind of pixel and test it with
+// GL_EQUAL (see render/preview.py).
 
-layout(location = 0) in vec3 position;
-layout(location = INST_M_LOC) in mat4 inst_m;
-
-uniform mat4 M;  // model (node pose), set by pyrender
-uniform mat4 V;  // view = inverse camera pose, set by pyrender
-uniform mat4 P;  // projection, set by pyrender
+uniform float pass_depth;
 
 void main() {
-  gl_Position = P * V * M * inst_m * vec4(position, 1.0);
+  vec2 corner = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));  // (0,0) (2,0) (0,2)
+  gl_Position = vec4(corner * 2.0 - 1.0, pass_depth, 1.0);
 }
