@@ -141,6 +141,7 @@ def command_preview(args: argparse.Namespace) -> None:
             sun_direction=sun,
             width=width,
             height=height,
+            render_scale=args.render_scale if args.render_scale is not None else 1.0,
         )
         write_png(args.output, frame)
         print(f"preview frame written to {args.output} ({1 / seconds:.1f} frames per second offscreen)", file=sys.stderr)
@@ -158,6 +159,7 @@ def command_preview(args: argparse.Namespace) -> None:
         lambda new_parameters: preview_tables(cached_tables(new_parameters, args.size_tables, args.orders)),
         tables=preview_tables(tables),
         sun_zenith_deg=args.sun_zenith,
+        **({} if args.render_scale is None else {"render_scale": args.render_scale}),
     )
     print(f"preview closed: {report.get('fps', float('nan')):.1f} frames per second", file=sys.stderr)
 
@@ -201,5 +203,10 @@ def add_subcommands(commands) -> None:
     p.add_argument("--sun-zenith", type=float, default=80.0, help="sun zenith angle in degrees (default 80)")
     p.add_argument("--offscreen", action="store_true", help="render one frame without a window (EGL)")
     p.add_argument("--frame-size", default="800x600", help="offscreen frame size WIDTHxHEIGHT")
+    p.add_argument(
+        "--render-scale",
+        type=float,
+        help="shade at this fraction of the resolution and upscale (0 < s <= 1; window default 0.5, offscreen 1)",
+    )
     p.add_argument("-o", "--output", type=Path, help="with --offscreen: the PNG")
     p.set_defaults(handler=command_preview)
