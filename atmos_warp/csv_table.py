@@ -15,6 +15,18 @@ from .atomic_io import write_text_atomic
 from .errors import InputFileError
 
 
+def number_in_cell(where: str, line: int, column: str, text: str) -> float:
+    """The finite number in one CSV cell, or an InputFileError naming where, line, column and text."""
+    text = text.strip()
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputFileError(f"{where} line {line}, column {column}: {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise InputFileError(f"{where} line {line}, column {column}: {text!r} is not a finite number")
+    return value
+
+
 def read_numeric_csv(
     path: str | os.PathLike, what: str, required: Sequence[str], optional: Mapping[str, float] | None = None
 ) -> dict[str, np.ndarray]:
@@ -46,14 +58,7 @@ def read_numeric_csv(
         if len(row) != len(header):
             raise InputFileError(f"{what} file {path} line {line}: {len(row)} cells, the header has {len(header)}")
         for name in wanted:
-            text = row[header.index(name)].strip()
-            try:
-                value = float(text)
-            except ValueError:
-                raise InputFileError(f"{what} file {path} line {line}, column {name}: {text!r} is not a number") from None
-            if not math.isfinite(value):
-                raise InputFileError(f"{what} file {path} line {line}, column {name}: {text!r} is not a finite number")
-            columns[name].append(value)
+            columns[name].append(number_in_cell(f"{what} file {path}", line, name, row[header.index(name)]))
     result = {name: np.asarray(values) for name, values in columns.items()}
     n = len(rows) - 1
     for name, default in optional.items():

@@ -34,6 +34,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from atmos_warp.atomic_io import atomic_output
+from atmos_warp.csv_table import number_in_cell
 from atmos_warp.errors import InputFileError, OptionError
 
 #: The geometry columns, in the order they are written.
@@ -265,13 +266,7 @@ def _channel_columns_of_header(path: Path, header: list[str]) -> tuple[str, ...]
 
 def _number_in_cell(path: Path, line: int, column: str, text: str) -> float:
     """The finite number in one CSV cell, or an InputFileError naming file, line, column and text."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise InputFileError(f"{path} line {line}, column {column}: {text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise InputFileError(f"{path} line {line}, column {column}: {text!r} is not a finite number")
-    return value
+    return number_in_cell(str(path), line, column, text)
 
 
 def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
