@@ -39,7 +39,11 @@ from atmos_warp.kernels.phase import mie_phase, rayleigh_phase
 from atmos_warp.kernels.precision import GROUND_ALBEDO, MIE_PHASE_G, PI, SOLAR_IRRADIANCE, real, vec3r
 from atmos_warp.kernels.scattering_lookup import irradiance, scattering
 from atmos_warp.kernels.sky import sky_radiance
-from atmos_warp.kernels.transmittance import transmittance_to_sun, transmittance_to_top_atmosphere_boundary
+from atmos_warp.kernels.transmittance import (
+    transmittance_between_points,
+    transmittance_to_sun,
+    transmittance_to_top_atmosphere_boundary,
+)
 
 #: Values of Scene.ground_model.
 GROUND_ALBEDO_MODEL = wp.constant(0)
@@ -140,36 +144,6 @@ def trace_view_ray(scene: Scene, atmosphere: Atmosphere, view: wp.vec3d) -> View
 
 
 # ----------------------------------------------------------------------------- the path x -> p
-@wp.func
-def transmittance_between_points(
-    atmosphere: Atmosphere, transmittance: wp.array2d(dtype=vec3r), r: real, mu: real, r_p: real, mu_p: real, ground: bool
-) -> vec3r:
-    """T(x, p) from two lookups of the transmittance to the top (Bruneton's GetTransmittance).
-
-    T(x, top) = T(x, p) T(p, top) along the ray, so T(x, p) = T(r, mu) / T(r_p, mu_p). A ray that
-    hits the ground cannot be looked up (the table holds rays that reach the top), so the
-    opposite ray is used, from p back through x: T(x, p) = T(r_p, -mu_p) / T(r, -mu). Bruneton
-    takes (r_p, mu_p) from r, mu and the distance; here they come from the float64 geometry,
-    the same point more precisely. Capped at 1 against interpolation noise.
-    """
-    one = vec3r(real(1.0), real(1.0), real(1.0))
-    if ground:
-        return wp.min(
-            wp.cw_div(
-                transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r_p, -mu_p),
-                transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r, -mu),
-            ),
-            one,
-        )
-    return wp.min(
-        wp.cw_div(
-            transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r, mu),
-            transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r_p, mu_p),
-        ),
-        one,
-    )
-
-
 @wp.func
 def sky_radiance_to_point(
     atmosphere: Atmosphere,

@@ -108,21 +108,40 @@ def viewer_transmittance_to_top(atmosphere: Atmosphere, table: wp.array2d(dtype=
 
 
 @wp.func
-def transmittance_along_ray_from_viewer(
-    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool, viewer: vec3r
+def transmittance_from_viewer_to_point(
+    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r_d: real, mu_d: real, ground: bool, viewer: vec3r
 ) -> vec3r:
-    """T between the point (r, mu) and the point at distance d along the ray (GetTransmittance).
+    """T(x, x_d) from the viewer's lookup and the point's (r_d, mu_d) on the same ray (GetTransmittance).
 
-    A ratio of two lookups: T(r, mu) / T(r_d, mu_d), or T(r_d, -mu_d) / T(r, -mu) for a ray that
-    hits the ground (along the opposite ray, which reaches the top). `viewer` is the viewer's
-    lookup, `viewer_transmittance_to_top(r, mu, ground)`: integrals along one ray compute it once.
+    T(x, top) = T(x, x_d) T(x_d, top) along the ray, so T(x, x_d) = T(r, mu) / T(r_d, mu_d). A ray
+    that hits the ground is not in the table (it holds rays that reach the top): the opposite
+    ray is used, T(x, x_d) = T(r_d, -mu_d) / T(r, -mu). `viewer` is
+    `viewer_transmittance_to_top(r, mu, ground)`, computed once per ray. Capped at 1 against
+    interpolation noise.
     """
-    r_d = radius_along_ray(atmosphere, r, mu, d)
-    mu_d = clamp_cosine((r * mu + d) / r_d)
     one = vec3r(real(1.0), real(1.0), real(1.0))
     if ground:
         return wp.min(wp.cw_div(transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, -mu_d), viewer), one)
     return wp.min(wp.cw_div(viewer, transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, mu_d)), one)
+
+
+@wp.func
+def transmittance_between_points(
+    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, r_d: real, mu_d: real, ground: bool
+) -> vec3r:
+    """T between the viewer (r, mu) and a point (r_d, mu_d) of its ray."""
+    viewer = viewer_transmittance_to_top(atmosphere, table, r, mu, ground)
+    return transmittance_from_viewer_to_point(atmosphere, table, r_d, mu_d, ground, viewer)
+
+
+@wp.func
+def transmittance_along_ray_from_viewer(
+    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool, viewer: vec3r
+) -> vec3r:
+    """T between the point (r, mu) and the point at distance d along the ray; `viewer` as above."""
+    r_d = radius_along_ray(atmosphere, r, mu, d)
+    mu_d = clamp_cosine((r * mu + d) / r_d)
+    return transmittance_from_viewer_to_point(atmosphere, table, r_d, mu_d, ground, viewer)
 
 
 @wp.func
