@@ -27,13 +27,23 @@ def add_parameters_options(parser: argparse.ArgumentParser, required: bool = Fal
     group.add_argument("--preset", choices=sorted(PRESETS), help="a built-in atmosphere instead of --params")
 
 
-def add_table_options(parser: argparse.ArgumentParser, default_size: str = "small") -> None:
+def add_table_options(
+    parser: argparse.ArgumentParser, default_size: str = "small", size_option: str = "--size", with_source: bool = False
+) -> None:
+    """Table sizes and orders (dest `table_size`, `orders`); with_source adds --tables and --no-cache.
+
+    `size_option` lets a command whose --size means something else (an image) name it --table-size.
+    """
     parser.add_argument(
-        "--size",
+        size_option,
+        dest="table_size",
         default=default_size,
         help="table sizes: bruneton | small | tiny | large, optionally with overrides, e.g. 'bruneton,scattering_nu=32'",
     )
     parser.add_argument("--orders", type=int, default=4, help="scattering orders (default 4; hazy skies need more)")
+    if with_source:
+        parser.add_argument("--tables", type=Path, help="precomputed tables (.npz) instead of computing or using the cache")
+        parser.add_argument("--no-cache", action="store_true", help="neither read nor write the table cache")
 
 
 def add_wavelengths_option(parser: argparse.ArgumentParser) -> None:
@@ -100,7 +110,7 @@ def command_precompute(args: argparse.Namespace) -> None:
     from .atomic_io import ensure_writable_folder
 
     ensure_writable_folder(args.output)
-    precomputation = AtmospherePrecomputation(parameters, args.size, args.orders, progress=progress_printer(args.quiet))
+    precomputation = AtmospherePrecomputation(parameters, args.table_size, args.orders, progress=progress_printer(args.quiet))
     tables = precomputation.run().tables()
     tables.save(args.output)
     total = sum(tables.timings_s.values())
@@ -129,7 +139,7 @@ def command_radiance(args: argparse.Namespace) -> None:
                 f"{args.input} line {bad[0] + 2}, column {name}: {queries[name][bad[0]]!r} is out of range [{low:g}, {high:g}]"
             )
     ensure_writable_folder(args.output)
-    tables = tables_for(parameters, args.tables, args.size, args.orders, args.no_cache, args.quiet)
+    tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
     radiance, transmittance = TableLookup(tables).sky_radiance(
         np.maximum(queries["altitude_m"], 0.0),
         np.radians(queries["view_zenith_deg"]),
@@ -190,9 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("radiance", help="sky radiance and transmittance for a CSV of view/sun directions")
     add_parameters_options(p)
     add_wavelengths_option(p)
-    add_table_options(p, default_size="bruneton")
-    p.add_argument("--tables", type=Path, help="precomputed tables (.npz) instead of computing or using the cache")
-    p.add_argument("--no-cache", action="store_true", help="neither read nor write the table cache")
+    add_table_options(p, default_size="bruneton", with_source=True)
     p.add_argument("--in", dest="input", type=Path, required=True, help=f"CSV with columns {', '.join(QUERY_COLUMNS)}")
     p.add_argument("-o", "--output", type=Path, required=True, help="output CSV (adds L_<nm> and T_<nm>)")
     p.set_defaults(handler=command_radiance)

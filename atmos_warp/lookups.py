@@ -60,7 +60,7 @@ class TableLookup:
 
     def transmittance(self, r, mu) -> np.ndarray:
         """Transmittance to the top along (r, mu), from the table (rays that miss the ground)."""
-        return self._atmosphere.transmittance_at_points(r, mu)[0]
+        return self._atmosphere.transmittance_at_points(r, mu, direct=False)[0]
 
     def scattering(self, r, mu, mu_s, nu, ground) -> tuple[np.ndarray, np.ndarray]:
         """Raw 4D lookups (combined Rayleigh + multiple / P_R, single Mie), no phase functions."""

@@ -440,11 +440,15 @@ class AtmospherePrecomputation:
     def _queries(self, *arrays) -> list[wp.array]:
         return [self._array(np.asarray(x, dtype=self.numpy_real).ravel(), self.k.precision.real, grad=False) for x in arrays]
 
-    def transmittance_at_points(self, r, mu) -> tuple[np.ndarray, np.ndarray]:
-        """(from the table, by direct integration) transmittance to the top, (n, C) each."""
+    def transmittance_at_points(self, r, mu, direct: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(from the table, by direct integration) transmittance to the top, (n, C) each.
+
+        With direct=False only the table is read (the second array is then zeros).
+        """
+        intervals = self.sizes.transmittance_intervals if direct else 0
         from_table, direct = self._evaluate(
             self.k.sky.evaluate_transmittance,
-            lambda g: [self.atmosphere, g.spectral, self.scalars, g.arrays["transmittance"], self.sizes.transmittance_intervals],
+            lambda g: [self.atmosphere, g.spectral, self.scalars, g.arrays["transmittance"], intervals],
             self._queries(r, mu),
             2,
         )
@@ -505,7 +509,7 @@ class AtmospherePrecomputation:
             out.append(block)
         return out
 
-    def gradients(self, outputs: dict[int, tuple[list[wp.array], np.ndarray]] | list[tuple[list[wp.array], np.ndarray]]) -> dict[str, np.ndarray | float]:
+    def gradients(self, outputs: list[tuple[list[wp.array], np.ndarray]]) -> dict[str, np.ndarray | float]:
         """Backward pass: d(sum of cotangent * output)/d(parameter) for every differentiable key.
 
         `outputs` is a list of (per-group output arrays, (n, C) cotangent) pairs. The tape is

@@ -13,7 +13,6 @@ Writes noon_sky_allsky.png and noon_sky_south.png (and their EXRs with --exr) to
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from example_support import example_arguments, save  # noqa: E402  (sets the import path)
 

@@ -20,7 +20,6 @@ Writes to --out:
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from example_support import example_arguments, save  # noqa: E402  (sets the import path)
 

@@ -18,7 +18,6 @@ the sun 4 deg below the horizon) to --out.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from example_support import example_arguments, save  # noqa: E402  (sets the import path)
 

@@ -14,7 +14,6 @@ Writes sunset_panorama.png and sunset_over_sea.png to --out.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from example_support import example_arguments, save  # noqa: E402  (sets the import path)
 

@@ -45,7 +45,7 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     azimuths = _per_photo(args.sun_azimuth, "--sun-azimuth", n)
     times = _per_photo(args.time, "--time", n)
     masks = _per_photo(args.mask, "--mask", n)
-    results, images = [], []
+    results = []
     for index, path in enumerate(args.photo):
         image = read_image(path)
         height, width = image.rgb.shape[:2]

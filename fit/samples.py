@@ -24,7 +24,6 @@ sun_zenith_deg, altitude_m (optional, default 0), weight (optional, default 1), 
 from __future__ import annotations
 
 import csv
-import math
 import os
 import re
 from dataclasses import dataclass

@@ -88,7 +88,7 @@ def command_render(args: argparse.Namespace) -> None:
     parameters = load_parameters(args)
     ensure_writable_folder(args.output)
     orders = 1 if args.single_scattering else args.orders
-    tables = tables_for(parameters, args.tables, args.size_tables, orders, args.no_cache, args.quiet)
+    tables = tables_for(parameters, args.tables, args.table_size, orders, args.no_cache, args.quiet)
     position = None
     altitude = args.altitude_m if args.altitude_m is not None else view.altitude_m
     if altitude is None:
@@ -118,7 +118,7 @@ def command_preview(args: argparse.Namespace) -> None:
     from atmos_warp.cli import load_parameters, tables_for
 
     parameters = load_parameters(args)
-    tables = tables_for(parameters, args.tables, args.size_tables, args.orders, args.no_cache, args.quiet)
+    tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
     if args.offscreen:
         if args.output is None or args.output.suffix.lower() != ".png":
             raise OptionError("--offscreen needs -o FRAME.png")
@@ -156,7 +156,7 @@ def command_preview(args: argparse.Namespace) -> None:
 
     report = run_viewer(
         args.params if args.params else None,
-        lambda new_parameters: preview_tables(cached_tables(new_parameters, args.size_tables, args.orders)),
+        lambda new_parameters: preview_tables(cached_tables(new_parameters, args.table_size, args.orders)),
         tables=preview_tables(tables),
         sun_zenith_deg=args.sun_zenith,
         **({} if args.render_scale is None else {"render_scale": args.render_scale}),
@@ -165,15 +165,12 @@ def command_preview(args: argparse.Namespace) -> None:
 
 
 def add_subcommands(commands) -> None:
-    from atmos_warp.cli import add_parameters_options, add_wavelengths_option
+    from atmos_warp.cli import add_parameters_options, add_table_options, add_wavelengths_option
 
     p = commands.add_parser("render", help="render an HDR image (EXR + PNG) of the sky or the planet")
     add_parameters_options(p)
     add_wavelengths_option(p)
-    p.add_argument("--tables", type=Path, help="precomputed tables (.npz); default: the cache, or a precompute")
-    p.add_argument("--table-size", dest="size_tables", default="bruneton", help="table sizes when precomputing (default bruneton)")
-    p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
-    p.add_argument("--no-cache", action="store_true", help="neither read nor write the table cache")
+    add_table_options(p, default_size="bruneton", size_option="--table-size", with_source=True)
     p.add_argument("--view", choices=sorted(VIEWS), default="ground", help="where the camera is and looks (default ground)")
     p.add_argument("--camera", choices=("pinhole", "fisheye-equidistant", "fisheye-equisolid", "fisheye", "equirect"))
     p.add_argument("--fov", type=float, help="field of view in degrees (pinhole: horizontal; fisheye: across the image)")
@@ -196,10 +193,7 @@ def add_subcommands(commands) -> None:
     p = commands.add_parser("preview", help="realtime pyrender preview (window, or --offscreen to a PNG)")
     add_parameters_options(p)
     add_wavelengths_option(p)
-    p.add_argument("--tables", type=Path, help="precomputed tables (.npz)")
-    p.add_argument("--table-size", dest="size_tables", default="bruneton", help="table sizes (default bruneton)")
-    p.add_argument("--orders", type=int, default=4)
-    p.add_argument("--no-cache", action="store_true")
+    add_table_options(p, default_size="bruneton", size_option="--table-size", with_source=True)
     p.add_argument("--sun-zenith", type=float, default=80.0, help="sun zenith angle in degrees (default 80)")
     p.add_argument("--offscreen", action="store_true", help="render one frame without a window (EGL)")
     p.add_argument("--frame-size", default="800x600", help="offscreen frame size WIDTHxHEIGHT")

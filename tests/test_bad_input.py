@@ -183,7 +183,7 @@ def test_photo_with_no_usable_sky(capsys, tmp_path):
 def test_photo_nan_pixels_are_masked_and_counted(tmp_path, sky_photo):
     from fit.photo import photo_to_samples
     from render.cameras import Camera
-    from render.image_io import read_image, write_exr
+    from render.image_io import read_image
 
     image = read_image(sky_photo)
     rgb = image.rgb.copy()

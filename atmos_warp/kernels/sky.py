@@ -147,7 +147,8 @@ def evaluate_transmittance(
     from_table: wp.array(dtype=vec3r),
     direct: wp.array(dtype=vec3r),
 ):
-    """Transmittance to the top at points: from the table, and by direct integration."""
+    """Transmittance to the top at points: from the table, and by direct integration (intervals > 0)."""
     i = wp.tid()
     from_table[i] = transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, r[i], mu[i])
-    direct[i] = compute_transmittance_to_top_atmosphere_boundary(atmosphere, spectral, scalars, r[i], mu[i], intervals)
+    if intervals > 0:
+        direct[i] = compute_transmittance_to_top_atmosphere_boundary(atmosphere, spectral, scalars, r[i], mu[i], intervals)
