@@ -85,6 +85,7 @@ class AtmospherePrecomputation:
         requires_grad: bool = False,
         progress: ProgressCallback | None = None,
         workers: int | None = None,
+        hand_written_adjoints: bool = True,
     ) -> None:
         if not isinstance(orders, (int, np.integer)) or not 1 <= orders <= MAX_ORDERS:
             raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
@@ -98,6 +99,9 @@ class AtmospherePrecomputation:
         self.progress = progress or (lambda message: None)
         self.device = "cpu"
         self.tape = wp.Tape() if requires_grad else None
+        # The density and ray-integral stages have adjoints of their own (multiple_scattering_adjoint),
+        # 2-3x faster than Warp's replay; False gives Warp's (for comparisons).
+        self.hand_written_adjoints = hand_written_adjoints
         self.timings_s: dict[str, float] = {}
         self.workers = self._choose_workers(workers)
         self._shared = SharedArrays() if self.workers > 1 else None
@@ -189,13 +193,30 @@ class AtmospherePrecomputation:
     def _launch(self, kernel, dim, inputs) -> None:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
-    def _launch_rows(self, module_name: str, kernel_name: str, dim, inputs) -> None:
+    def _launch_rows(self, module_name: str, kernel_name: str, dim, inputs, record_tape: bool = True) -> None:
         """Launch a kernel whose last argument is r_offset, over both processes if there are two."""
         kernel = getattr(getattr(self.k, module_name), kernel_name)
         if self._splitter is not None:
             self._splitter.launch(kernel, module_name, kernel_name, tuple(dim), inputs)
         else:
-            wp.launch(kernel, dim=dim, inputs=[*inputs, 0], device=self.device)
+            wp.launch(kernel, dim=dim, inputs=[*inputs, 0], device=self.device, record_tape=record_tape)
+
+    def _launch_rows_with_adjoint(
+        self, kernel_name: str, dim, inputs: list, adjoint_name: str, adjoint_inputs: list, gradients: list[wp.array]
+    ) -> None:
+        """A multiple-scattering kernel whose adjoint on the tape is the hand-written one.
+
+        `adjoint_inputs` names the gradient arrays (`.grad`) it reads and adds to; `gradients`
+        are the arrays whose gradients it touches (the tape zeroes them in Tape.zero()).
+        """
+        if self.tape is None or not self.hand_written_adjoints:
+            self._launch_rows("multiple_scattering", kernel_name, dim, inputs)
+            return
+        self._launch_rows("multiple_scattering", kernel_name, dim, inputs, record_tape=False)
+        self.tape.record_func(
+            lambda: self._launch_rows("multiple_scattering_adjoint", adjoint_name, dim, adjoint_inputs, record_tape=False),
+            arrays=gradients,
+        )
 
     def run(self) -> "AtmospherePrecomputation":
         if self.tape is not None:
@@ -296,28 +317,7 @@ class AtmospherePrecomputation:
                 density = self._zeros(scattering_shape)
                 self._timed(
                     f"{label}order {order}/{self.orders}: scattering density",
-                    lambda: self._launch_rows(
-                        "multiple_scattering",
-                        "compute_scattering_density_table",
-                        scattering_shape,
-                        [
-                            atmosphere,
-                            group.spectral,
-                            self.scalars,
-                            a["transmittance"],
-                            a["single_rayleigh"],
-                            a["single_mie"],
-                            previous_order,
-                            ground_irradiance,
-                            self.density_cos_thetas,
-                            self.density_sin_thetas,
-                            self.density_cos_phis,
-                            self.density_sin_phis,
-                            self.view_phases,
-                            order,
-                            density,
-                        ],
-                    ),
+                    lambda: self._launch_density(group, order, previous_order, ground_irradiance, density),
                 )
                 indirect = self._zeros((s.irradiance_r, s.irradiance_mu_s))
                 self._timed(
@@ -345,26 +345,52 @@ class AtmospherePrecomputation:
                 scattering_after = self._zeros(scattering_shape)
                 self._timed(
                     f"{label}order {order}/{self.orders}: multiple scattering",
-                    lambda: self._launch_rows(
-                        "multiple_scattering",
-                        "compute_multiple_scattering_table",
-                        scattering_shape,
-                        [
-                            atmosphere,
-                            a["transmittance"],
-                            density,
-                            s.multiple_scattering_intervals,
-                            scattering,
-                            delta_multiple,
-                            scattering_after,
-                        ],
-                    ),
+                    lambda: self._launch_ray_integral(group, density, scattering, delta_multiple, scattering_after),
                 )
                 scattering = scattering_after
                 ground_irradiance = indirect
                 previous_order = delta_multiple
             a["scattering"] = scattering
             a["irradiance"] = irradiance
+
+    def _launch_density(self, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
+        """J_order from L_{order-1} (`previous_order`; the single tables at order 2) and E_{order-2}."""
+        a = group.arrays
+        tables = [a["transmittance"], a["single_rayleigh"], a["single_mie"], previous_order, ground_irradiance]
+        directions = [self.density_cos_thetas, self.density_sin_thetas, self.density_cos_phis, self.density_sin_phis]
+        inputs = [self.atmosphere, group.spectral, self.scalars, *tables, *directions, self.view_phases, order]
+        if self.tape is None:
+            self._launch_rows("multiple_scattering", "compute_scattering_density_table", density.shape, [*inputs, density])
+            return
+        differentiated = [group.spectral, self.scalars, *tables, self.view_phases]
+        self._launch_rows_with_adjoint(
+            "compute_scattering_density_table",
+            density.shape,
+            [*inputs, density],
+            "scattering_density_table_adjoint",
+            [*inputs, density.grad, *(array.grad for array in differentiated)],
+            [density, *differentiated],
+        )
+
+    def _launch_ray_integral(self, group: _ChannelGroup, density, scattering_before, delta_multiple, scattering_after) -> None:
+        """L_n along every texel's ray from J_n; the combined table gets L_n / P_R."""
+        transmittance = group.arrays["transmittance"]
+        intervals = self.sizes.multiple_scattering_intervals
+        inputs = [self.atmosphere, transmittance, density, intervals, scattering_before, delta_multiple, scattering_after]
+        if self.tape is None:
+            self._launch_rows("multiple_scattering", "compute_multiple_scattering_table", density.shape, inputs)
+            return
+        self._launch_rows_with_adjoint(
+            "compute_multiple_scattering_table",
+            density.shape,
+            inputs,
+            "multiple_scattering_table_adjoint",
+            [
+                self.atmosphere, transmittance, density, intervals, delta_multiple.grad, scattering_after.grad,
+                transmittance.grad, density.grad, scattering_before.grad,
+            ],
+            [transmittance, density, scattering_before, delta_multiple, scattering_after],
+        )
 
     # ------------------------------------------------------------------ results
     def _gather(self, name: str) -> np.ndarray:

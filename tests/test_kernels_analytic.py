@@ -189,8 +189,8 @@ def compare_fetches(
     i_mu_s = (i / 3) % table.shape[3]
     u_r = (f64(i_r) + f64(0.5)) / f64(table.shape[0])
     u_mu_s = (f64(i_mu_s) + f64(0.5)) / f64(table.shape[3])
-    fast[i] = k.geometry.fetch_scattering_at_texel_r_mu_s(table, i_r, i_mu_s, u_mu[i], u_nu[i])
-    general[i] = k.geometry.fetch_scattering(table, vec4d(u_nu[i], u_mu_s, u_mu[i], u_r))
+    fast[i] = k.interpolation.fetch_scattering_at_texel_r_mu_s(table, i_r, i_mu_s, u_mu[i], u_nu[i])
+    general[i] = k.interpolation.fetch_scattering(table, vec4d(u_nu[i], u_mu_s, u_mu[i], u_r))
 
 
 def test_texel_centre_fetch_equals_general_fetch():

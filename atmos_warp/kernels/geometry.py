@@ -8,14 +8,13 @@ ray from the ground to the top, rho = sqrt(r^2 - R^2) the distance to the horizo
 Differences of squares of planetary radii lose all precision in float32 (r^2 ~ 4e13 m^2), so
 they are always written as products: r^2 - R^2 = (r - R)(r + R).
 
-Every mapping sits next to its inverse; tests check the round trips. Table fetches interpolate
-with clamp-to-edge semantics and texel centres at (i + 0.5)/n, exactly as GL textures do, so
-our tables can be loaded in an engine and sampled by hardware filtering.
+Every mapping sits next to its inverse; tests check the round trips. The fetches that
+interpolate the tables at these coordinates are in `interpolation`.
 """
 
 import warp as wp
 
-from .precision import real, vec2r, vec3r, vec4r
+from .precision import real, vec2r, vec4r
 
 
 @wp.struct
@@ -293,107 +292,3 @@ def scattering_texel_to_r_mu_mu_s_nu(
 @wp.func
 def scattering_texel_is_ground_half(i_mu: int, size_mu: int) -> bool:
     return i_mu < size_mu / 2
-
-
-# ----------------------------------------------------------------------------- interpolated fetches
-@wp.func
-def texel_position(u: real, size: int) -> vec2r:
-    """Split u * n - 0.5 into (index, weight): GL's linear filtering coordinate."""
-    x = u * real(size) - real(0.5)
-    i = wp.floor(x)
-    return vec2r(i, x - i)
-
-
-@wp.func
-def clamp_index(i: int, size: int) -> int:
-    return wp.clamp(i, 0, size - 1)
-
-
-@wp.func
-def fetch_bilinear(table: wp.array2d(dtype=vec3r), uv: vec2r) -> vec3r:
-    """Bilinear fetch with clamp-to-edge: table[row = v axis, column = u axis]."""
-    size_v = table.shape[0]
-    size_u = table.shape[1]
-    pu = texel_position(uv[0], size_u)
-    pv = texel_position(uv[1], size_v)
-    u0 = int(pu[0])
-    v0 = int(pv[0])
-    wu = pu[1]
-    wv = pv[1]
-    c0 = clamp_index(u0, size_u)
-    c1 = clamp_index(u0 + 1, size_u)
-    r0 = clamp_index(v0, size_v)
-    r1 = clamp_index(v0 + 1, size_v)
-    top = table[r0, c0] * (real(1.0) - wu) + table[r0, c1] * wu
-    bottom = table[r1, c0] * (real(1.0) - wu) + table[r1, c1] * wu
-    return top * (real(1.0) - wv) + bottom * wv
-
-
-@wp.func
-def _trilinear_in_slice(
-    table: wp.array4d(dtype=vec3r), n: int, q0: int, q1: int, wr: real, m0: int, m1: int, wm: real, s0: int, s1: int, ws: real
-) -> vec3r:
-    a = (table[q0, m0, n, s0] * (real(1.0) - ws) + table[q0, m0, n, s1] * ws) * (real(1.0) - wm) + (
-        table[q0, m1, n, s0] * (real(1.0) - ws) + table[q0, m1, n, s1] * ws
-    ) * wm
-    b = (table[q1, m0, n, s0] * (real(1.0) - ws) + table[q1, m0, n, s1] * ws) * (real(1.0) - wm) + (
-        table[q1, m1, n, s0] * (real(1.0) - ws) + table[q1, m1, n, s1] * ws
-    ) * wm
-    return a * (real(1.0) - wr) + b * wr
-
-
-@wp.func
-def fetch_scattering(table: wp.array4d(dtype=vec3r), uvwz: vec4r) -> vec3r:
-    """Bruneton's GetScattering on a (r, mu, nu, mu_s) table: two trilinear fetches blended in nu.
-
-    tex_x = floor(u_nu (NU - 1)) selects the two nu slices; inside a slice the mu_s coordinate
-    is filtered between mu_s texels only (the half-texel mapping never reaches the next slice).
-    """
-    size_r = table.shape[0]
-    size_mu = table.shape[1]
-    size_nu = table.shape[2]
-    size_mu_s = table.shape[3]
-    tex_coord_x = uvwz[0] * real(size_nu - 1)
-    tex_x = wp.floor(tex_coord_x)
-    w_nu = tex_coord_x - tex_x
-    n0 = clamp_index(int(tex_x), size_nu)
-    n1 = clamp_index(int(tex_x) + 1, size_nu)
-    ps = texel_position(uvwz[1], size_mu_s)
-    pm = texel_position(uvwz[2], size_mu)
-    pr = texel_position(uvwz[3], size_r)
-    s0 = clamp_index(int(ps[0]), size_mu_s)
-    s1 = clamp_index(int(ps[0]) + 1, size_mu_s)
-    m0 = clamp_index(int(pm[0]), size_mu)
-    m1 = clamp_index(int(pm[0]) + 1, size_mu)
-    q0 = clamp_index(int(pr[0]), size_r)
-    q1 = clamp_index(int(pr[0]) + 1, size_r)
-    ws = ps[1]
-    wm = pm[1]
-    wr = pr[1]
-    slice0 = _trilinear_in_slice(table, n0, q0, q1, wr, m0, m1, wm, s0, s1, ws)
-    slice1 = _trilinear_in_slice(table, n1, q0, q1, wr, m0, m1, wm, s0, s1, ws)
-    return slice0 * (real(1.0) - w_nu) + slice1 * w_nu
-
-
-@wp.func
-def fetch_scattering_at_texel_r_mu_s(table: wp.array4d(dtype=vec3r), i_r: int, i_mu_s: int, u_mu: real, u_nu: real) -> vec3r:
-    """fetch_scattering when r and mu_s sit exactly on texel centres (i_r, i_mu_s).
-
-    The scattering density is evaluated at texel centres, and its incoming radiance is looked up
-    at the same r and mu_s: the r and mu_s weights are then exactly 0 or 1, and only 4 of the 16
-    texels contribute. Equal to fetch_scattering up to rounding (tested).
-    """
-    size_mu = table.shape[1]
-    size_nu = table.shape[2]
-    tex_coord_x = u_nu * real(size_nu - 1)
-    tex_x = wp.floor(tex_coord_x)
-    w_nu = tex_coord_x - tex_x
-    n0 = clamp_index(int(tex_x), size_nu)
-    n1 = clamp_index(int(tex_x) + 1, size_nu)
-    pm = texel_position(u_mu, size_mu)
-    m0 = clamp_index(int(pm[0]), size_mu)
-    m1 = clamp_index(int(pm[0]) + 1, size_mu)
-    wm = pm[1]
-    slice0 = table[i_r, m0, n0, i_mu_s] * (real(1.0) - wm) + table[i_r, m1, n0, i_mu_s] * wm
-    slice1 = table[i_r, m0, n1, i_mu_s] * (real(1.0) - wm) + table[i_r, m1, n1, i_mu_s] * wm
-    return slice0 * (real(1.0) - w_nu) + slice1 * w_nu

@@ -29,18 +29,18 @@ from .geometry import (
     clamp_cosine,
     distance_to_bottom_atmosphere_boundary,
     distance_to_nearest_atmosphere_boundary,
-    fetch_scattering_at_texel_r_mu_s,
     radius_along_ray,
     ray_intersects_ground,
     scattering_texel_is_ground_half,
     scattering_texel_to_r_mu_mu_s_nu,
     scattering_uvwz_from_r_mu_mu_s_nu,
 )
+from .interpolation import fetch_scattering_at_texel_r_mu_s
 from .phase import mie_phase, rayleigh_phase
 from .precision import GROUND_ALBEDO, MIE_PHASE_G, MIE_SCATTERING, PI, RAYLEIGH_SCATTERING, real, vec2r, vec3r
 from .profiles import mie_density, rayleigh_density
 from .scattering_lookup import irradiance, scattering
-from .transmittance import transmittance_along_ray, transmittance_along_ray_from_viewer, viewer_transmittance_to_top
+from .transmittance import transmittance_along_ray, transmittance_from_viewer_to_point, viewer_transmittance_to_top
 
 
 @wp.kernel
@@ -74,6 +74,30 @@ def compute_view_phase_table(
     phases[i_r, i_mu, k] = vec2r(rayleigh_phase(nu2) * d_omega, mie_phase(scalars[MIE_PHASE_G], nu2) * d_omega)
 
 
+@wp.func
+def sun_in_view_frame(mu: real, mu_s: real, nu: real) -> vec2r:
+    """(omega_s,x, omega_s,y) of the sun in the frame where omega = (sqrt(1 - mu^2), 0, mu)."""
+    omega_x = wp.sqrt(wp.max(real(1.0) - mu * mu, real(0.0)))
+    sun_x = real(0.0)
+    if omega_x != real(0.0):
+        sun_x = (nu - mu * mu_s) / omega_x
+    return vec2r(sun_x, wp.sqrt(wp.max(real(1.0) - sun_x * sun_x - mu_s * mu_s, real(0.0))))
+
+
+@wp.func
+def ray_sample(atmosphere: Atmosphere, r: real, mu: real, mu_s: real, nu: real, d: real) -> vec3r:
+    """(r_d, mu_d, mu_s_d) at distance d along the ray (r, mu) with the sun at (mu_s, nu)."""
+    r_d = radius_along_ray(atmosphere, r, mu, d)
+    return vec3r(r_d, clamp_cosine((r * mu + d) / r_d), clamp_cosine((r * mu_s + d * nu) / r_d))
+
+
+@wp.func
+def trapezoid_weight(i: int, intervals: int) -> real:
+    if i == 0 or i == intervals:
+        return real(0.5)
+    return real(1.0)
+
+
 # Row 0: sum of incident radiance x P_R x d omega; row 1: the same with P_M.
 PhaseIntegrals = wp.types.matrix(shape=(2, 3), dtype=real)
 
@@ -105,11 +129,9 @@ def incident_radiance_phase_integrals(
     size_r = multiple.shape[0]
     size_mu = multiple.shape[1]
     size_mu_s = multiple.shape[3]
-    omega_x = wp.sqrt(wp.max(real(1.0) - mu * mu, real(0.0)))
-    sun_x = real(0.0)
-    if omega_x != real(0.0):
-        sun_x = (nu - mu * mu_s) / omega_x
-    sun_y = wp.sqrt(wp.max(real(1.0) - sun_x * sun_x - mu_s * mu_s, real(0.0)))
+    sun = sun_in_view_frame(mu, mu_s, nu)
+    sun_x = sun[0]
+    sun_y = sun[1]
     g = scalars[MIE_PHASE_G]
     albedo_over_pi = spectral[GROUND_ALBEDO] * (real(1.0) / PI)
     with_rayleigh_phase = vec3r(real(0.0), real(0.0), real(0.0))
@@ -218,17 +240,11 @@ def multiple_scattering_integral(
     viewer = viewer_transmittance_to_top(atmosphere, transmittance, r, mu, ground)
     total = vec3r(real(0.0), real(0.0), real(0.0))
     for i in range(intervals + 1):
-        d_i = real(i) * dx
-        r_i = radius_along_ray(atmosphere, r, mu, d_i)
-        mu_i = clamp_cosine((r * mu + d_i) / r_i)
-        mu_s_i = clamp_cosine((r * mu_s + d_i * nu) / r_i)
-        weight = real(1.0)
-        if i == 0 or i == intervals:
-            weight = real(0.5)
+        x_i = ray_sample(atmosphere, r, mu, mu_s, nu, real(i) * dx)
         total += wp.cw_mul(
-            scattering(atmosphere, density, r_i, mu_i, mu_s_i, nu, ground),
-            transmittance_along_ray_from_viewer(atmosphere, transmittance, r, mu, d_i, ground, viewer),
-        ) * (weight * dx)
+            scattering(atmosphere, density, x_i[0], x_i[1], x_i[2], nu, ground),
+            transmittance_from_viewer_to_point(atmosphere, transmittance, x_i[0], x_i[1], ground, viewer),
+        ) * (trapezoid_weight(i, intervals) * dx)
     return total
 
 

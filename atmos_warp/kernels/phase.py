@@ -21,3 +21,17 @@ def mie_phase(g: real, nu: real) -> real:
     k = real(3.0) / (real(8.0) * PI) * (real(1.0) - g * g) / (real(2.0) + g * g)
     t = real(1.0) + g * g - real(2.0) * g * nu
     return k * (real(1.0) + nu * nu) / (t * wp.sqrt(t))  # t^1.5 without pow: this is the hot loop
+
+
+@wp.func
+def mie_phase_derivative_g(g: real, nu: real) -> real:
+    """d P_M / d g, for the hand-written adjoint of the scattering density.
+
+    With k(g) = 3 / (8 pi) (1 - g^2) / (2 + g^2) and t = 1 + g^2 - 2 g nu:
+    dk/dg = -18 g / (8 pi (2 + g^2)^2), d t^-1.5 / dg = -3 (g - nu) t^-2.5.
+    """
+    k = real(3.0) / (real(8.0) * PI) * (real(1.0) - g * g) / (real(2.0) + g * g)
+    dk_dg = real(-18.0) * g / (real(8.0) * PI * (real(2.0) + g * g) * (real(2.0) + g * g))
+    t = real(1.0) + g * g - real(2.0) * g * nu
+    t_pow_1_5 = t * wp.sqrt(t)
+    return (real(1.0) + nu * nu) * (dk_dg - k * real(3.0) * (g - nu) / t) / t_pow_1_5

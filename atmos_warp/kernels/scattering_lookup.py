@@ -8,13 +8,8 @@ dependence (they were integrated against the phase functions).
 
 import warp as wp
 
-from .geometry import (
-    Atmosphere,
-    fetch_bilinear,
-    fetch_scattering,
-    irradiance_uv_from_r_mu_s,
-    scattering_uvwz_from_r_mu_mu_s_nu,
-)
+from .geometry import Atmosphere, irradiance_uv_from_r_mu_s, scattering_uvwz_from_r_mu_mu_s_nu
+from .interpolation import fetch_bilinear, fetch_scattering, scatter_bilinear
 from .phase import mie_phase, rayleigh_phase
 from .precision import MIE_PHASE_G, real, vec3r
 
@@ -55,3 +50,10 @@ def scattering_of_order(
 def irradiance(atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu_s: real) -> vec3r:
     uv = irradiance_uv_from_r_mu_s(atmosphere, r, mu_s, table.shape[1], table.shape[0])
     return fetch_bilinear(table, uv)
+
+
+@wp.func
+def scatter_irradiance(atmosphere: Atmosphere, adj_table: wp.array2d(dtype=vec3r), r: real, mu_s: real, adj_value: vec3r):
+    """Adjoint of irradiance with respect to the table."""
+    uv = irradiance_uv_from_r_mu_s(atmosphere, r, mu_s, adj_table.shape[1], adj_table.shape[0])
+    scatter_bilinear(adj_table, uv, adj_value)

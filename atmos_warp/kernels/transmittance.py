@@ -18,12 +18,12 @@ from .geometry import (
     altitude_along_ray,
     clamp_cosine,
     distance_to_top_atmosphere_boundary,
-    fetch_bilinear,
     r_mu_from_transmittance_uv,
     radius_along_ray,
     safe_sqrt,
     transmittance_uv_from_r_mu,
 )
+from .interpolation import fetch_bilinear, scatter_bilinear
 from .precision import MIE_EXTINCTION, OZONE_ABSORPTION, RAYLEIGH_SCATTERING, real, vec2r, vec3r
 from .profiles import densities
 
@@ -101,28 +101,38 @@ def transmittance_to_top_atmosphere_boundary(
 
 @wp.func
 def viewer_transmittance_to_top(atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, ground: bool) -> vec3r:
-    """The viewer's end of GetTransmittance: T(r, mu), or T(r, -mu) for a ray that hits the ground."""
+    """One end of GetTransmittance: T(r, mu), or T(r, -mu) for a ray that hits the ground.
+
+    Called with the viewer's (r, mu) and, for the other end, with the point's (r_d, mu_d).
+    """
     if ground:
         return transmittance_to_top_atmosphere_boundary(atmosphere, table, r, -mu)
     return transmittance_to_top_atmosphere_boundary(atmosphere, table, r, mu)
 
 
 @wp.func
-def transmittance_from_viewer_to_point(
-    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r_d: real, mu_d: real, ground: bool, viewer: vec3r
-) -> vec3r:
-    """T(x, x_d) from the viewer's lookup and the point's (r_d, mu_d) on the same ray (GetTransmittance).
+def transmittance_ratio(viewer: vec3r, point: vec3r, ground: bool) -> vec3r:
+    """T(x, x_d) from the lookups at both ends of the ray (viewer_transmittance_to_top of each).
 
     T(x, top) = T(x, x_d) T(x_d, top) along the ray, so T(x, x_d) = T(r, mu) / T(r_d, mu_d). A ray
     that hits the ground is not in the table (it holds rays that reach the top): the opposite
-    ray is used, T(x, x_d) = T(r_d, -mu_d) / T(r, -mu). `viewer` is
-    `viewer_transmittance_to_top(r, mu, ground)`, computed once per ray. Capped at 1 against
-    interpolation noise.
+    ray is used, T(x, x_d) = T(r_d, -mu_d) / T(r, -mu). Capped at 1 against interpolation noise.
     """
     one = vec3r(real(1.0), real(1.0), real(1.0))
     if ground:
-        return wp.min(wp.cw_div(transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, -mu_d), viewer), one)
-    return wp.min(wp.cw_div(viewer, transmittance_to_top_atmosphere_boundary(atmosphere, table, r_d, mu_d)), one)
+        return wp.min(wp.cw_div(point, viewer), one)
+    return wp.min(wp.cw_div(viewer, point), one)
+
+
+@wp.func
+def transmittance_from_viewer_to_point(
+    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r_d: real, mu_d: real, ground: bool, viewer: vec3r
+) -> vec3r:
+    """T(x, x_d) from the viewer's lookup and the point's (r_d, mu_d) on the same ray.
+
+    `viewer` is `viewer_transmittance_to_top(r, mu, ground)`, computed once per ray.
+    """
+    return transmittance_ratio(viewer, viewer_transmittance_to_top(atmosphere, table, r_d, mu_d, ground), ground)
 
 
 @wp.func
@@ -167,3 +177,64 @@ def transmittance_to_sun(atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r),
     return transmittance_to_top_atmosphere_boundary(atmosphere, table, r, mu_s) * fraction_of_sun_above_horizon(
         atmosphere, r, mu_s
     )
+
+
+# ----------------------------------------------------------------------------- adjoints of the lookups
+# With respect to the table only: (r, mu) come from the texel grid and the radii, which are not
+# differentiated. The hand-written adjoints of the heavy kernels (multiple_scattering_adjoint)
+# use these.
+ViewerAndPointAdjoints = wp.types.matrix(shape=(2, 3), dtype=real)
+
+
+@wp.func
+def scatter_viewer_transmittance_to_top(
+    atmosphere: Atmosphere, adj_table: wp.array2d(dtype=vec3r), r: real, mu: real, ground: bool, adj_value: vec3r
+):
+    """Adjoint of viewer_transmittance_to_top with respect to the table."""
+    mu_table = mu
+    if ground:
+        mu_table = -mu
+    scatter_bilinear(adj_table, transmittance_uv_from_r_mu(atmosphere, r, mu_table, adj_table.shape[1], adj_table.shape[0]), adj_value)
+
+
+@wp.func
+def transmittance_ratio_adjoint(viewer: vec3r, point: vec3r, ground: bool, adj_value: vec3r) -> ViewerAndPointAdjoints:
+    """Adjoints of transmittance_ratio's two lookups: row 0 d/d(viewer), row 1 d/d(point).
+
+    Where the cap at 1 is active the ratio is constant (Warp's adjoint of min gives the cap the
+    gradient on ties, and so does this).
+    """
+    adjoints = ViewerAndPointAdjoints()
+    for c in range(3):
+        if ground:
+            ratio = point[c] / viewer[c]
+            if ratio < real(1.0):
+                adjoints[1, c] = adj_value[c] / viewer[c]
+                adjoints[0, c] = -adj_value[c] * ratio / viewer[c]
+        else:
+            ratio = viewer[c] / point[c]
+            if ratio < real(1.0):
+                adjoints[0, c] = adj_value[c] / point[c]
+                adjoints[1, c] = -adj_value[c] * ratio / point[c]
+    return adjoints
+
+
+@wp.func
+def scatter_transmittance_along_ray(
+    atmosphere: Atmosphere,
+    table: wp.array2d(dtype=vec3r),
+    adj_table: wp.array2d(dtype=vec3r),
+    r: real,
+    mu: real,
+    d: real,
+    ground: bool,
+    adj_value: vec3r,
+):
+    """Adjoint of transmittance_along_ray with respect to the table."""
+    r_d = radius_along_ray(atmosphere, r, mu, d)
+    mu_d = clamp_cosine((r * mu + d) / r_d)
+    viewer = viewer_transmittance_to_top(atmosphere, table, r, mu, ground)
+    point = viewer_transmittance_to_top(atmosphere, table, r_d, mu_d, ground)
+    adjoints = transmittance_ratio_adjoint(viewer, point, ground, adj_value)
+    scatter_viewer_transmittance_to_top(atmosphere, adj_table, r, mu, ground, vec3r(adjoints[0, 0], adjoints[0, 1], adjoints[0, 2]))
+    scatter_viewer_transmittance_to_top(atmosphere, adj_table, r_d, mu_d, ground, vec3r(adjoints[1, 0], adjoints[1, 1], adjoints[1, 2]))
