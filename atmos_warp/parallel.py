@@ -1,14 +1,18 @@
-"""Both cores for the forward precompute: a worker process computing half of the r rows.
+"""Both cores for the precompute and its adjoint: a worker process computing half of the r rows.
 
 Warp's CPU backend runs a kernel on one core, and launches from two Python threads serialize.
-Processes do run in parallel, so for a forward precompute (no tape) every array lives in POSIX
-shared memory, mapped by the main process and one worker process alike (`wp.array(...,
-copy=False)` aliases the mapping). The expensive 4D kernels take an `r_offset`; a split launch
-gives rows [0, R/2) to the main process and [R/2, R) to the worker, which writes its texels
-straight into the shared output. Results are bit-identical to a single-process run (same
-kernels, same inputs, disjoint outputs; tested).
+Processes do run in parallel, so every array (and every gradient array) lives in POSIX shared
+memory, mapped by the main process and one worker process alike (`wp.array(..., copy=False)`
+aliases the mapping). The expensive 4D kernels take an `r_offset`; a split launch gives rows
+[0, R/2) to the main process and [R/2, R) to the worker, which writes its texels straight into
+the shared output. Forward results are bit-identical to a single-process run (same kernels,
+same inputs, disjoint outputs; tested).
 
-The tape cannot span processes, so gradients always run in one process.
+Adjoint kernels (Warp's, launched with adjoint=True, and our hand-written ones) also *add* into
+arrays that any row may touch (a table texel is read by many texels). Those arguments are
+`accumulated`: the worker adds into a zeroed scratch array of its own, which the main process
+adds into the real one afterwards, so no two processes write the same memory. The tape stays
+in the main process; the launches it records call back into the splitter.
 """
 
 from __future__ import annotations
@@ -72,6 +76,8 @@ class SharedArrays:
                 raise ValueError("a split launch got an array outside shared memory") from None
         if hasattr(value, "bottom_radius"):  # the Atmosphere struct
             return ("atmosphere", (float(value.bottom_radius), float(value.top_radius), float(value.mu_s_min), float(value.sun_angular_radius)))
+        if value is None:  # the adjoint of a non-differentiable argument
+            return ("none",)
         if isinstance(value, (bool, int, np.integer)):
             return ("int", int(value))
         return ("float", float(value))
@@ -123,6 +129,8 @@ def _worker_main(connection) -> None:
             return atmosphere
         if kind == "int":
             return rest[0]
+        if kind == "none":
+            return None
         return kernels.precision.real(rest[0])
 
     while True:
@@ -132,10 +140,15 @@ def _worker_main(connection) -> None:
             break
         if message is None:
             break
-        module_name, kernel_name, dim, arguments = message
+        module_name, kernel_name, dim, arguments, adjoint_arguments = message
         try:
             kernel = getattr(getattr(kernels, module_name), kernel_name)
-            wp.launch(kernel, dim=dim, inputs=[decode(a) for a in arguments], device="cpu")
+            inputs = [decode(a) for a in arguments]
+            if adjoint_arguments is None:
+                wp.launch(kernel, dim=dim, inputs=inputs, device="cpu")
+            else:
+                adj_inputs = [decode(a) for a in adjoint_arguments]
+                wp.launch(kernel, dim=dim, inputs=inputs, adj_inputs=adj_inputs, adjoint=True, device="cpu")
             connection.send(None)
         except Exception as error:  # report, do not hang the main process
             connection.send(repr(error))
@@ -165,22 +178,68 @@ class RowSplitter:
             [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
         )
         self._connection = _PipeConnection(self._process.stdout, self._process.stdin)
+        self._scratch: dict[tuple, wp.array] = {}
 
-    def launch(self, kernel, module_name: str, kernel_name: str, dim: tuple[int, ...], inputs: list) -> None:
-        """Launch `kernel` over `dim`, whose first axis (r) is split; inputs end with r_offset."""
+    def launch(
+        self,
+        kernel,
+        module_name: str,
+        kernel_name: str,
+        dim: tuple[int, ...],
+        inputs: list,
+        accumulated: tuple[int, ...] = (),
+        adj_inputs: list | None = None,
+        adj_accumulated: tuple[int, ...] = (),
+    ) -> None:
+        """Launch `kernel` over `dim`, whose first axis (r) is split; r_offset is appended to inputs.
+
+        `accumulated` (indices into inputs) are arrays the kernel adds into from any row. With
+        `adj_inputs` this is Warp's adjoint launch of the kernel (adjoint=True), and
+        `adj_accumulated` indexes the adjoint arrays it adds into.
+        """
         rows = dim[0]
         half = rows // 2
         worker_dim = (rows - half,) + tuple(dim[1:])
-        arguments = [self.shared.describe(value) for value in inputs] + [("int", half)]
-        self._connection.send((module_name, kernel_name, worker_dim, arguments))
+        pairs: list[tuple[wp.array, wp.array]] = []
+        worker_inputs = self._with_scratch("input", inputs, accumulated, pairs)
+        arguments = [self.shared.describe(value) for value in worker_inputs] + [("int", half)]
+        adjoint_arguments = None
+        if adj_inputs is not None:
+            worker_adj = self._with_scratch("adjoint", adj_inputs, adj_accumulated, pairs)
+            adjoint_arguments = [self.shared.describe(value) for value in worker_adj] + [("none",)]
+        self._connection.send((module_name, kernel_name, worker_dim, arguments, adjoint_arguments))
         if half:
-            wp.launch(kernel, dim=(half,) + tuple(dim[1:]), inputs=[*inputs, 0], device="cpu")
+            main_dim = (half,) + tuple(dim[1:])
+            if adj_inputs is None:
+                wp.launch(kernel, dim=main_dim, inputs=[*inputs, 0], device="cpu", record_tape=False)
+            else:
+                wp.launch(
+                    kernel, dim=main_dim, inputs=[*inputs, 0], adj_inputs=[*adj_inputs, None], adjoint=True,
+                    device="cpu", record_tape=False,
+                )
         try:
             error = self._connection.recv()
         except EOFError:
             raise RuntimeError(f"worker process died in {kernel_name} (exit status {self._process.wait()})") from None
         if error is not None:
             raise RuntimeError(f"worker process failed in {kernel_name}: {error}")
+        for original, scratch in pairs:
+            original.numpy()[...] += scratch.numpy()  # CPU arrays: numpy() views, no copy
+
+    def _with_scratch(self, role: str, values: list, indices: tuple[int, ...], pairs: list) -> list:
+        """`values` with the arrays at `indices` replaced by zeroed scratch arrays (cached by shape)."""
+        values = list(values)
+        for index in indices:
+            original = values[index]
+            key = (role, index, tuple(original.shape), original.dtype)
+            scratch = self._scratch.get(key)
+            if scratch is None:
+                scratch = self._scratch[key] = self.shared.array(None, original.shape, original.dtype)
+            else:
+                scratch.zero_()
+            values[index] = scratch
+            pairs.append((original, scratch))
+        return values
 
     def close(self) -> None:
         if self._process.poll() is None:

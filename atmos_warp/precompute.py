@@ -109,8 +109,8 @@ class AtmospherePrecomputation:
         self._build_inputs()
 
     def _choose_workers(self, workers: int | None) -> int:
-        """Two processes for large forward precomputes (float32, no tape); one otherwise."""
-        if self.requires_grad or self.precision != "float32":
+        """Two processes for large precomputes (float32, with or without the tape); one otherwise."""
+        if self.precision != "float32":
             return 1
         if workers is None:
             configured = os.environ.get("ATMOS_WARP_WORKERS")
@@ -125,17 +125,24 @@ class AtmospherePrecomputation:
 
     # ------------------------------------------------------------------ inputs
     def _array(self, data, dtype, grad: bool | None = None) -> wp.array:
+        grad = self.requires_grad if grad is None else grad
         if self._shared is not None:
             data = np.asarray(data)
             shape = data.shape[:-1] if dtype not in (self.k.precision.real, wp.int32) else data.shape
-            return self._shared.array(data, shape, dtype)
-        return wp.array(data, dtype=dtype, device=self.device, requires_grad=self.requires_grad if grad is None else grad)
+            return self._with_shared_grad(self._shared.array(data, shape, dtype), grad)
+        return wp.array(data, dtype=dtype, device=self.device, requires_grad=grad)
 
     def _zeros(self, shape, dtype=None) -> wp.array:
         dtype = dtype or self.k.precision.vec3r
         if self._shared is not None:
-            return self._shared.array(None, shape, dtype)
+            return self._with_shared_grad(self._shared.array(None, shape, dtype), self.requires_grad)
         return wp.zeros(shape, dtype=dtype, device=self.device, requires_grad=self.requires_grad)
+
+    def _with_shared_grad(self, array: wp.array, grad: bool) -> wp.array:
+        """The worker process reads and writes gradients too: they live in shared memory as well."""
+        if grad:
+            array.grad = self._shared.array(None, array.shape, array.dtype)
+        return array
 
     def _build_inputs(self) -> None:
         p = self.parameters
@@ -193,50 +200,98 @@ class AtmospherePrecomputation:
     def _launch(self, kernel, dim, inputs) -> None:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
-    def _launch_rows(self, module_name: str, kernel_name: str, dim, inputs, record_tape: bool = True) -> None:
-        """Launch a kernel whose last argument is r_offset, over both processes if there are two."""
+    def _launch_split(self, module_name: str, kernel_name: str, dim, inputs, accumulated=(), adj_inputs=None, adj_accumulated=()) -> None:
+        """Launch a kernel whose last argument is r_offset, over both processes if there are two.
+
+        Never recorded on the tape (the callers record adjoints themselves). `accumulated` and
+        the adjoint arguments are those of RowSplitter.launch.
+        """
         kernel = getattr(getattr(self.k, module_name), kernel_name)
         if self._splitter is not None:
-            self._splitter.launch(kernel, module_name, kernel_name, tuple(dim), inputs)
+            self._splitter.launch(kernel, module_name, kernel_name, tuple(dim), inputs, accumulated, adj_inputs, adj_accumulated)
+        elif adj_inputs is None:
+            wp.launch(kernel, dim=dim, inputs=[*inputs, 0], device=self.device, record_tape=False)
         else:
-            wp.launch(kernel, dim=dim, inputs=[*inputs, 0], device=self.device, record_tape=record_tape)
+            wp.launch(
+                kernel, dim=dim, inputs=[*inputs, 0], adj_inputs=[*adj_inputs, None], adjoint=True,
+                device=self.device, record_tape=False,
+            )
+
+    def _record_adjoint(self, label: str, backward: Callable[[], None], arrays: list[wp.array]) -> None:
+        """Put `backward` on the tape in the place of a launch (timed and reported when it runs)."""
+        self.tape.record_func(lambda: self._timed(f"adjoint of {label}", backward), arrays=[a for a in arrays if a.grad is not None])
+
+    def _launch_rows(self, label: str, module_name: str, kernel_name: str, dim, inputs: list, outputs: int) -> None:
+        """A row-split kernel differentiated by Warp: its last `outputs` inputs are its outputs.
+
+        Under a tape, Warp's adjoint of the kernel (adjoint=True) is recorded; it reads the
+        outputs' gradients and adds into the other arrays' gradients from any row.
+        """
+        self._launch_split(module_name, kernel_name, dim, inputs)
+        if self.tape is None:
+            return
+        adj_inputs = [self.tape.get_adjoint(value) for value in inputs]
+        arrays = [value for value in inputs if isinstance(value, wp.array)]
+        adj_accumulated = tuple(
+            i for i, value in enumerate(inputs[: len(inputs) - outputs]) if isinstance(value, wp.array) and value.grad is not None
+        )
+        self._record_adjoint(
+            label,
+            lambda: self._launch_split(module_name, kernel_name, dim, inputs, adj_inputs=adj_inputs, adj_accumulated=adj_accumulated),
+            arrays,
+        )
 
     def _launch_rows_with_adjoint(
-        self, kernel_name: str, dim, inputs: list, adjoint_name: str, adjoint_inputs: list, gradients: list[wp.array]
+        self, label: str, kernel_name: str, dim, inputs: list, adjoint_name: str, adjoint_inputs: list, accumulated: int, arrays: list
     ) -> None:
         """A multiple-scattering kernel whose adjoint on the tape is the hand-written one.
 
-        `adjoint_inputs` names the gradient arrays (`.grad`) it reads and adds to; `gradients`
-        are the arrays whose gradients it touches (the tape zeroes them in Tape.zero()).
+        `adjoint_inputs` ends with the `accumulated` gradient arrays it adds into (after those it
+        reads); `arrays` are the arrays whose gradients it touches (Tape.zero() zeroes them).
         """
-        if self.tape is None or not self.hand_written_adjoints:
-            self._launch_rows("multiple_scattering", kernel_name, dim, inputs)
-            return
-        self._launch_rows("multiple_scattering", kernel_name, dim, inputs, record_tape=False)
-        self.tape.record_func(
-            lambda: self._launch_rows("multiple_scattering_adjoint", adjoint_name, dim, adjoint_inputs, record_tape=False),
-            arrays=gradients,
+        self._launch_split("multiple_scattering", kernel_name, dim, inputs)
+        first = len(adjoint_inputs) - accumulated
+        self._record_adjoint(
+            label,
+            lambda: self._launch_split(
+                "multiple_scattering_adjoint", adjoint_name, dim, adjoint_inputs, accumulated=tuple(range(first, len(adjoint_inputs)))
+            ),
+            arrays,
         )
 
     def run(self) -> "AtmospherePrecomputation":
-        if self.tape is not None:
-            with self.tape:
-                self._run_stages()
-            return self
+        """All stages; with requires_grad they are recorded for `gradients` (call `close` after)."""
         if self._shared is not None:
             start = time.perf_counter()
             self._splitter = RowSplitter(self._shared)
             self.progress(f"worker process started ({time.perf_counter() - start:.2f} s): 2 cores")
         try:
-            self._run_stages()
-        finally:
-            if self._splitter is not None:
-                self._splitter.close()
-                self._splitter = None
-            if self._shared is not None:
-                self._shared.release()
-                self._shared = None  # later arrays (lookups) are ordinary ones
+            if self.tape is not None:
+                with self.tape:
+                    self._run_stages()
+            else:
+                self._run_stages()
+        except BaseException:
+            self.close()
+            raise
+        if self.tape is None:
+            self.close()  # the backward needs the worker; a forward is done with it
         return self
+
+    def close(self) -> None:
+        """Stop the worker process and unlink the shared memory (the arrays stay readable)."""
+        if self._splitter is not None:
+            self._splitter.close()
+            self._splitter = None
+        if self._shared is not None:
+            self._shared.release()
+            self._shared = None  # later arrays (lookups) are ordinary ones
+
+    def __enter__(self) -> "AtmospherePrecomputation":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
     def _run_stages(self) -> None:
         s = self.sizes
@@ -253,6 +308,7 @@ class AtmospherePrecomputation:
             self._timed(
                 "view phase table",
                 lambda: self._launch_rows(
+                    "view phase table",
                     "multiple_scattering",
                     "compute_view_phase_table",
                     self.view_phases.shape,
@@ -267,6 +323,7 @@ class AtmospherePrecomputation:
                         s.scattering_mu_s,
                         self.view_phases,
                     ],
+                    outputs=1,
                 ),
             )
         for index, group in enumerate(self.groups):
@@ -295,6 +352,7 @@ class AtmospherePrecomputation:
             self._timed(
                 f"{label}single scattering",
                 lambda: self._launch_rows(
+                    f"{label}single scattering",
                     "single_scattering",
                     "compute_single_scattering_table",
                     scattering_shape,
@@ -307,6 +365,7 @@ class AtmospherePrecomputation:
                         a["single_rayleigh"],
                         a["single_mie"],
                     ],
+                    outputs=2,
                 ),
             )
             scattering = a["single_rayleigh"]
@@ -315,10 +374,8 @@ class AtmospherePrecomputation:
             previous_order = a["single_rayleigh"]  # L_{n-1} for n >= 3 (unused at n = 2)
             for order in range(2, self.orders + 1):
                 density = self._zeros(scattering_shape)
-                self._timed(
-                    f"{label}order {order}/{self.orders}: scattering density",
-                    lambda: self._launch_density(group, order, previous_order, ground_irradiance, density),
-                )
+                stage = f"{label}order {order}/{self.orders}: scattering density"
+                self._timed(stage, lambda: self._launch_density(stage, group, order, previous_order, ground_irradiance, density))
                 indirect = self._zeros((s.irradiance_r, s.irradiance_mu_s))
                 self._timed(
                     f"{label}order {order}/{self.orders}: indirect irradiance",
@@ -343,9 +400,9 @@ class AtmospherePrecomputation:
                 irradiance = irradiance_sum
                 delta_multiple = self._zeros(scattering_shape)
                 scattering_after = self._zeros(scattering_shape)
+                stage = f"{label}order {order}/{self.orders}: multiple scattering"
                 self._timed(
-                    f"{label}order {order}/{self.orders}: multiple scattering",
-                    lambda: self._launch_ray_integral(group, density, scattering, delta_multiple, scattering_after),
+                    stage, lambda: self._launch_ray_integral(stage, group, density, scattering, delta_multiple, scattering_after)
                 )
                 scattering = scattering_after
                 ground_irradiance = indirect
@@ -353,34 +410,37 @@ class AtmospherePrecomputation:
             a["scattering"] = scattering
             a["irradiance"] = irradiance
 
-    def _launch_density(self, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
+    def _launch_density(self, label: str, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
         """J_order from L_{order-1} (`previous_order`; the single tables at order 2) and E_{order-2}."""
         a = group.arrays
         tables = [a["transmittance"], a["single_rayleigh"], a["single_mie"], previous_order, ground_irradiance]
         directions = [self.density_cos_thetas, self.density_sin_thetas, self.density_cos_phis, self.density_sin_phis]
-        inputs = [self.atmosphere, group.spectral, self.scalars, *tables, *directions, self.view_phases, order]
-        if self.tape is None:
-            self._launch_rows("multiple_scattering", "compute_scattering_density_table", density.shape, [*inputs, density])
+        inputs = [self.atmosphere, group.spectral, self.scalars, *tables, *directions, self.view_phases, order, density]
+        if self.tape is None or not self.hand_written_adjoints:
+            self._launch_rows(label, "multiple_scattering", "compute_scattering_density_table", density.shape, inputs, outputs=1)
             return
         differentiated = [group.spectral, self.scalars, *tables, self.view_phases]
         self._launch_rows_with_adjoint(
+            label,
             "compute_scattering_density_table",
             density.shape,
-            [*inputs, density],
+            inputs,
             "scattering_density_table_adjoint",
-            [*inputs, density.grad, *(array.grad for array in differentiated)],
+            [*inputs[:-1], density.grad, *(array.grad for array in differentiated)],
+            len(differentiated),
             [density, *differentiated],
         )
 
-    def _launch_ray_integral(self, group: _ChannelGroup, density, scattering_before, delta_multiple, scattering_after) -> None:
+    def _launch_ray_integral(self, label: str, group: _ChannelGroup, density, scattering_before, delta_multiple, scattering_after) -> None:
         """L_n along every texel's ray from J_n; the combined table gets L_n / P_R."""
         transmittance = group.arrays["transmittance"]
         intervals = self.sizes.multiple_scattering_intervals
         inputs = [self.atmosphere, transmittance, density, intervals, scattering_before, delta_multiple, scattering_after]
-        if self.tape is None:
-            self._launch_rows("multiple_scattering", "compute_multiple_scattering_table", density.shape, inputs)
+        if self.tape is None or not self.hand_written_adjoints:
+            self._launch_rows(label, "multiple_scattering", "compute_multiple_scattering_table", density.shape, inputs, outputs=2)
             return
         self._launch_rows_with_adjoint(
+            label,
             "compute_multiple_scattering_table",
             density.shape,
             inputs,
@@ -389,6 +449,7 @@ class AtmospherePrecomputation:
                 self.atmosphere, transmittance, density, intervals, delta_multiple.grad, scattering_after.grad,
                 transmittance.grad, density.grad, scattering_before.grad,
             ],
+            3,
             [transmittance, density, scattering_before, delta_multiple, scattering_after],
         )
 

@@ -4,7 +4,8 @@
 
 Prints one table (stage, size, wavelengths, seconds, ratio). The ratio of a stage is its share
 of the forward time; of 'forward' the ratio to the 60 s target (Bruneton size, 3 wavelengths);
-of 'forward+backward' the ratio to the forward (target <= 4). Peak memory is the process's
+of 'forward+backward' the ratio to the forward (target <= 4); of an adjoint stage its share of
+the backward; of 'backward/forward' the backward over the taped forward. Peak memory is the process's
 maximum resident set, measured in a fresh subprocess per configuration.
 """
 
@@ -21,6 +22,16 @@ from pathlib import Path
 REPOSITORY = Path(__file__).resolve().parents[1]
 FORWARD_TARGET_S = 60.0
 BRUNETON_CPU_REFERENCE_47_S = 776.0  # his double-precision CPU reference, 4 orders, both cores
+
+
+def stage_totals(timings_s: dict[str, float]) -> dict[str, float]:
+    """Seconds per stage, summed over wavelength groups and orders."""
+    stages: dict[str, float] = {}
+    for name, seconds in timings_s.items():
+        stage = name.split(": ", 1)[-1] if name.startswith("wavelengths") else name
+        stage = stage.split(": ", 1)[-1] if stage.startswith("order") else stage
+        stages[stage] = stages.get(stage, 0.0) + seconds
+    return stages
 
 
 def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
@@ -40,12 +51,7 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
     start = time.perf_counter()
     forward = AtmospherePrecomputation(parameters, size, orders).run()
     forward_s = time.perf_counter() - start
-    stages: dict[str, float] = {}
-    for name, seconds in forward.timings_s.items():
-        stage = name.split(": ", 1)[-1] if name.startswith("wavelengths") else name
-        stage = stage.split(": ", 1)[-1] if stage.startswith("order") else stage
-        stages[stage] = stages.get(stage, 0.0) + seconds
-    result = {"forward_s": forward_s, "stages_s": stages}
+    result = {"forward_s": forward_s, "stages_s": stage_totals(forward.timings_s)}
     if backward:
         rng = np.random.default_rng(0)
         n = 1000
@@ -57,7 +63,15 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
         middle = time.perf_counter()
         differentiable.gradients([(radiance, np.ones((n, parameters.n_wavelengths)))])
         end = time.perf_counter()
-        result.update(taped_forward_s=middle - start, backward_s=end - middle, forward_backward_s=end - start)
+        differentiable.close()
+        adjoints = {name: seconds for name, seconds in differentiable.timings_s.items() if name.startswith("adjoint of ")}
+        result.update(
+            taped_forward_s=middle - start,
+            backward_s=end - middle,
+            forward_backward_s=end - start,
+            workers=differentiable.workers,
+            backward_stages_s=stage_totals({name[len("adjoint of "):]: s for name, s in adjoints.items()}),
+        )
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return result
 
@@ -96,6 +110,9 @@ def main() -> None:
             if size == "bruneton" and n == 47:
                 rows.append(("forward vs Bruneton CPU reference (776 s)", size, n, forward, forward / BRUNETON_CPU_REFERENCE_47_S))
             if backward:
+                for stage, seconds in result["backward_stages_s"].items():
+                    rows.append((f"adjoint of {stage}", size, n, seconds, seconds / result["backward_s"]))
+                rows.append((f"taped forward ({result['workers']} processes)", size, n, result["taped_forward_s"], result["taped_forward_s"] / forward))
                 rows.append(("forward+backward", size, n, result["forward_backward_s"], result["forward_backward_s"] / forward))
                 rows.append(("backward/forward", size, n, result["backward_s"], result["backward_s"] / result["taped_forward_s"]))
             rows.append(("peak memory (MB)", size, n, result["peak_rss_mb"], float("nan")))

@@ -507,8 +507,10 @@ class WarpSkyRadiance:
         except ParameterError as error:
             self.last_error = str(error)
             return _Evaluation(None, None, np.full((self.n_points, self.n_wavelengths), np.nan), str(error))
+        # One process: evaluations are cached (and run side by side in many_vjps), and a worker
+        # process per cached evaluation would pile up.
         precomputation = AtmospherePrecomputation(
-            parameters, sizes=self.sizes, orders=self.orders, precision=self.precision, requires_grad=True
+            parameters, sizes=self.sizes, orders=self.orders, precision=self.precision, requires_grad=True, workers=1
         ).run()
         arrays, _ = precomputation.sky_radiance(*self.geometry)
         radiance = precomputation.to_channels(arrays)

@@ -1,4 +1,4 @@
-"""The two-process forward precompute gives exactly the single-process tables."""
+"""The two-process precompute gives exactly the single-process tables, and the same gradients."""
 
 import numpy as np
 
@@ -17,6 +17,28 @@ def test_two_processes_give_bit_identical_tables():
         np.testing.assert_array_equal(getattr(double, name), getattr(single, name), err_msg=name)
 
 
-def test_gradients_and_float64_stay_in_one_process():
-    assert AtmospherePrecomputation(earth(), "bruneton", 2, requires_grad=True).workers == 1
+def test_float64_stays_in_one_process_and_large_gradients_use_two():
     assert AtmospherePrecomputation(earth(), "bruneton", 2, precision="float64").workers == 1
+    assert AtmospherePrecomputation(earth(), "bruneton", 2, requires_grad=True).workers == 2
+
+
+def taped_gradients(workers: int, hand_written_adjoints: bool = True) -> dict:
+    parameters = earth().replace(ground_albedo=0.3)
+    with AtmospherePrecomputation(
+        parameters, "tiny", 3, requires_grad=True, workers=workers, hand_written_adjoints=hand_written_adjoints
+    ) as run:
+        run.run()
+        mu = np.array([0.9, 0.2, -0.05, 0.5])
+        mu_s = np.array([0.7, 0.1, 0.3, -0.1])
+        r = np.full(4, parameters.bottom_radius_m + 500.0)
+        radiance, _ = run.sky_radiance(r, mu, mu_s, mu * mu_s)
+        return run.gradients([(radiance, np.ones((4, 3)))])
+
+
+def test_two_processes_give_the_same_gradients():
+    """The worker's share of every adjoint (Warp's and the hand-written ones) reaches the gradients."""
+    single = taped_gradients(1)
+    for hand_written in (True, False):
+        double = taped_gradients(2, hand_written)
+        for key, value in single.items():
+            np.testing.assert_allclose(double[key], value, rtol=2e-4, atol=1e-30, err_msg=f"{key} (hand-written {hand_written})")
