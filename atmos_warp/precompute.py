@@ -242,19 +242,29 @@ class AtmospherePrecomputation:
         )
 
     def _launch_rows_with_adjoint(
-        self, label: str, kernel_name: str, dim, inputs: list, adjoint_name: str, adjoint_inputs: list, accumulated: int, arrays: list
+        self,
+        label: str,
+        module_name: str,
+        kernel_name: str,
+        dim,
+        inputs: list,
+        adjoint_name: str,
+        adjoint_inputs: list,
+        accumulated: int,
+        arrays: list,
     ) -> None:
-        """A multiple-scattering kernel whose adjoint on the tape is the hand-written one.
+        """A kernel whose adjoint on the tape is the hand-written one, `adjoint_name` in the
+        module `<module_name>_adjoint`.
 
         `adjoint_inputs` ends with the `accumulated` gradient arrays it adds into (after those it
         reads); `arrays` are the arrays whose gradients it touches (Tape.zero() zeroes them).
         """
-        self._launch_split("multiple_scattering", kernel_name, dim, inputs)
+        self._launch_split(module_name, kernel_name, dim, inputs)
         first = len(adjoint_inputs) - accumulated
         self._record_adjoint(
             label,
             lambda: self._launch_split(
-                "multiple_scattering_adjoint", adjoint_name, dim, adjoint_inputs, accumulated=tuple(range(first, len(adjoint_inputs)))
+                f"{module_name}_adjoint", adjoint_name, dim, adjoint_inputs, accumulated=tuple(range(first, len(adjoint_inputs)))
             ),
             arrays,
         )
@@ -349,25 +359,8 @@ class AtmospherePrecomputation:
             )
             a["single_rayleigh"] = self._zeros(scattering_shape)
             a["single_mie"] = self._zeros(scattering_shape)
-            self._timed(
-                f"{label}single scattering",
-                lambda: self._launch_rows(
-                    f"{label}single scattering",
-                    "single_scattering",
-                    "compute_single_scattering_table",
-                    scattering_shape,
-                    [
-                        atmosphere,
-                        group.spectral,
-                        self.scalars,
-                        a["transmittance"],
-                        s.single_scattering_intervals,
-                        a["single_rayleigh"],
-                        a["single_mie"],
-                    ],
-                    outputs=2,
-                ),
-            )
+            stage = f"{label}single scattering"
+            self._timed(stage, lambda: self._launch_single_scattering(stage, group))
             scattering = a["single_rayleigh"]
             irradiance = self._zeros((s.irradiance_r, s.irradiance_mu_s))
             ground_irradiance = a["direct_irradiance"]  # E_{n-2} for the density of order n
@@ -410,6 +403,28 @@ class AtmospherePrecomputation:
             a["scattering"] = scattering
             a["irradiance"] = irradiance
 
+    def _launch_single_scattering(self, label: str, group: _ChannelGroup) -> None:
+        """S_R and S_M (without phase functions) at every texel."""
+        a = group.arrays
+        inputs = [self.atmosphere, group.spectral, self.scalars, a["transmittance"], self.sizes.single_scattering_intervals]
+        outputs = [a["single_rayleigh"], a["single_mie"]]
+        shape = self.sizes.scattering_shape
+        if self.tape is None or not self.hand_written_adjoints:
+            self._launch_rows(label, "single_scattering", "compute_single_scattering_table", shape, [*inputs, *outputs], outputs=2)
+            return
+        differentiated = [group.spectral, self.scalars, a["transmittance"]]
+        self._launch_rows_with_adjoint(
+            label,
+            "single_scattering",
+            "compute_single_scattering_table",
+            shape,
+            [*inputs, *outputs],
+            "single_scattering_table_adjoint",
+            [*inputs, *(array.grad for array in outputs), *(array.grad for array in differentiated)],
+            len(differentiated),
+            [*outputs, *differentiated],
+        )
+
     def _launch_density(self, label: str, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
         """J_order from L_{order-1} (`previous_order`; the single tables at order 2) and E_{order-2}."""
         a = group.arrays
@@ -422,6 +437,7 @@ class AtmospherePrecomputation:
         differentiated = [group.spectral, self.scalars, *tables, self.view_phases]
         self._launch_rows_with_adjoint(
             label,
+            "multiple_scattering",
             "compute_scattering_density_table",
             density.shape,
             inputs,
@@ -441,6 +457,7 @@ class AtmospherePrecomputation:
             return
         self._launch_rows_with_adjoint(
             label,
+            "multiple_scattering",
             "compute_multiple_scattering_table",
             density.shape,
             inputs,

@@ -15,7 +15,6 @@ from atmos_warp.precompute import AtmospherePrecomputation
 
 k = kernel_variants.load("float64")
 vec3d = k.precision.vec3r
-vec2d = k.precision.vec2r
 
 
 @pytest.fixture(scope="module")
@@ -45,41 +44,45 @@ def assert_close(hand_written: wp.array, warp_adjoint: wp.array, name: str) -> N
     assert np.abs(b).max() > 0.0, f"{name}: the gradient is zero, the comparison proves nothing"
 
 
+def compare_with_warp_adjoint(forward, forward_inputs: list, outputs: list, adjoint, adjoint_inputs: list, differentiated: dict, compared) -> None:
+    """Run Warp's adjoint of `forward` with random cotangents on `outputs`, then the hand-written
+    `adjoint` (inputs: `adjoint_inputs(cotangents)` then one zeroed gradient array per
+    `differentiated` entry), and compare the gradients named in `compared`."""
+    shape = outputs[0].shape
+    tape = wp.Tape()
+    with tape:
+        wp.launch(forward, dim=shape, inputs=[*forward_inputs, *outputs, 0], device="cpu")
+    cotangents = [random_like(output, seed) for seed, output in enumerate(outputs)]
+    tape.backward(grads=dict(zip(outputs, cotangents)))
+    hand = {name: wp.zeros_like(array) for name, array in differentiated.items()}
+    wp.launch(adjoint, dim=shape, inputs=[*adjoint_inputs(cotangents), *hand.values(), 0], device="cpu")
+    for name in compared:
+        assert_close(hand[name], differentiated[name].grad, name)
+
+
+def zero_tables(shape, count: int) -> list:
+    return [wp.zeros(shape, dtype=vec3d, device="cpu", requires_grad=True) for _ in range(count)]
+
+
 def test_ray_integral_adjoint_equals_warp_adjoint(tiny_run):
     run = tiny_run
     a = run.groups[0].arrays
-    sizes = run.sizes
-    shape = sizes.scattering_shape
-    transmittance = differentiable_copy(a["transmittance"])
-    density = differentiable_copy(a["single_rayleigh"])  # any positive 4D table will do
-    before = differentiable_copy(a["single_mie"])
-    delta = wp.zeros(shape, dtype=vec3d, device="cpu", requires_grad=True)
-    after = wp.zeros(shape, dtype=vec3d, device="cpu", requires_grad=True)
-    tape = wp.Tape()
-    with tape:
-        wp.launch(
-            k.multiple_scattering.compute_multiple_scattering_table,
-            dim=shape,
-            inputs=[run.atmosphere, transmittance, density, sizes.multiple_scattering_intervals, before, delta, after, 0],
-            device="cpu",
-        )
-    adj_delta = random_like(delta, 1)
-    adj_after = random_like(after, 2)
-    tape.backward(grads={delta: adj_delta, after: adj_after})
-
-    hand = {name: wp.zeros_like(array) for name, array in (("transmittance", transmittance), ("density", density), ("before", before))}
-    wp.launch(
+    intervals = run.sizes.multiple_scattering_intervals
+    differentiated = {
+        "transmittance": differentiable_copy(a["transmittance"]),
+        "density": differentiable_copy(a["single_rayleigh"]),  # any positive 4D table will do
+        "scattering_before": differentiable_copy(a["single_mie"]),
+    }
+    transmittance, density, before = differentiated.values()
+    compare_with_warp_adjoint(
+        k.multiple_scattering.compute_multiple_scattering_table,
+        [run.atmosphere, transmittance, density, intervals, before],
+        zero_tables(run.sizes.scattering_shape, 2),
         k.multiple_scattering_adjoint.multiple_scattering_table_adjoint,
-        dim=shape,
-        inputs=[
-            run.atmosphere, transmittance, density, sizes.multiple_scattering_intervals, adj_delta, adj_after,
-            hand["transmittance"], hand["density"], hand["before"], 0,
-        ],
-        device="cpu",
+        lambda cotangents: [run.atmosphere, transmittance, density, intervals, *cotangents],
+        differentiated,
+        differentiated,
     )
-    assert_close(hand["transmittance"], transmittance.grad, "transmittance")
-    assert_close(hand["density"], density.grad, "density")
-    assert_close(hand["before"], before.grad, "scattering_before")
 
 
 @pytest.mark.parametrize("order", [2, 3])
@@ -87,46 +90,46 @@ def test_scattering_density_adjoint_equals_warp_adjoint(tiny_run, order):
     run = tiny_run
     group = run.groups[0]
     a = group.arrays
-    shape = run.sizes.scattering_shape
-    spectral = differentiable_copy(group.spectral)
-    scalars = differentiable_copy(run.scalars)
-    transmittance = differentiable_copy(a["transmittance"])
-    single_rayleigh = differentiable_copy(a["single_rayleigh"])
-    single_mie = differentiable_copy(a["single_mie"])
-    multiple = differentiable_copy(a["scattering"])  # stands for L_{n-1} at order 3
-    ground_irradiance = differentiable_copy(a["irradiance"])
-    phases = differentiable_copy(run.view_phases)
-    directions = [run.density_cos_thetas, run.density_sin_thetas, run.density_cos_phis, run.density_sin_phis]
-    density = wp.zeros(shape, dtype=vec3d, device="cpu", requires_grad=True)
-    tape = wp.Tape()
-    with tape:
-        wp.launch(
-            k.multiple_scattering.compute_scattering_density_table,
-            dim=shape,
-            inputs=[
-                run.atmosphere, spectral, scalars, transmittance, single_rayleigh, single_mie, multiple,
-                ground_irradiance, *directions, phases, order, density, 0,
-            ],
-            device="cpu",
-        )
-    adj_density = random_like(density, 3)
-    tape.backward(grads={density: adj_density})
-
-    inputs = {
-        "spectral": spectral, "scalars": scalars, "transmittance": transmittance, "single_rayleigh": single_rayleigh,
-        "single_mie": single_mie, "multiple": multiple, "ground_irradiance": ground_irradiance, "phases": phases,
+    differentiated = {
+        "spectral": differentiable_copy(group.spectral),
+        "scalars": differentiable_copy(run.scalars),
+        "transmittance": differentiable_copy(a["transmittance"]),
+        "single_rayleigh": differentiable_copy(a["single_rayleigh"]),
+        "single_mie": differentiable_copy(a["single_mie"]),
+        "multiple": differentiable_copy(a["scattering"]),  # stands for L_{n-1} at order 3
+        "ground_irradiance": differentiable_copy(a["irradiance"]),
+        "phases": differentiable_copy(run.view_phases),
     }
-    hand = {name: wp.zeros_like(array) for name, array in inputs.items()}
-    wp.launch(
-        k.multiple_scattering_adjoint.scattering_density_table_adjoint,
-        dim=shape,
-        inputs=[
-            run.atmosphere, spectral, scalars, transmittance, single_rayleigh, single_mie, multiple, ground_irradiance,
-            *directions, phases, order, adj_density, *hand.values(), 0,
-        ],
-        device="cpu",
-    )
+    *arrays, phases = differentiated.values()
+    directions = [run.density_cos_thetas, run.density_sin_thetas, run.density_cos_phis, run.density_sin_phis]
+    inputs = [run.atmosphere, *arrays, *directions, phases, order]
     compared = ["spectral", "scalars", "transmittance", "ground_irradiance", "phases"]
     compared += ["single_rayleigh", "single_mie"] if order == 2 else ["multiple"]
-    for name in compared:
-        assert_close(hand[name], inputs[name].grad, name)
+    compare_with_warp_adjoint(
+        k.multiple_scattering.compute_scattering_density_table,
+        inputs,
+        zero_tables(run.sizes.scattering_shape, 1),
+        k.multiple_scattering_adjoint.scattering_density_table_adjoint,
+        lambda cotangents: [*inputs, *cotangents],
+        differentiated,
+        compared,
+    )
+
+
+def test_single_scattering_adjoint_equals_warp_adjoint(tiny_run):
+    run = tiny_run
+    differentiated = {
+        "spectral": differentiable_copy(run.groups[0].spectral),
+        "scalars": differentiable_copy(run.scalars),
+        "transmittance": differentiable_copy(run.groups[0].arrays["transmittance"]),
+    }
+    inputs = [run.atmosphere, *differentiated.values(), run.sizes.single_scattering_intervals]
+    compare_with_warp_adjoint(
+        k.single_scattering.compute_single_scattering_table,
+        inputs,
+        zero_tables(run.sizes.scattering_shape, 2),
+        k.single_scattering_adjoint.single_scattering_table_adjoint,
+        lambda cotangents: [*inputs, *cotangents],
+        differentiated,
+        differentiated,
+    )

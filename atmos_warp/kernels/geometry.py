@@ -14,7 +14,7 @@ interpolate the tables at these coordinates are in `interpolation`.
 
 import warp as wp
 
-from .precision import real, vec2r, vec4r
+from .precision import real, vec2r, vec3r, vec4r
 
 
 @wp.struct
@@ -101,6 +101,20 @@ def altitude_along_ray(atmosphere: Atmosphere, r: real, mu: real, d: real) -> re
         r_d + atmosphere.bottom_radius
     )
     return wp.clamp(height, real(0.0), atmosphere.top_radius - atmosphere.bottom_radius)
+
+
+@wp.func
+def ray_sample(atmosphere: Atmosphere, r: real, mu: real, mu_s: real, nu: real, d: real) -> vec3r:
+    """(r_d, mu_d, mu_s_d) at distance d along the ray (r, mu) with the sun at (mu_s, nu)."""
+    r_d = radius_along_ray(atmosphere, r, mu, d)
+    return vec3r(r_d, clamp_cosine((r * mu + d) / r_d), clamp_cosine((r * mu_s + d * nu) / r_d))
+
+
+@wp.func
+def trapezoid_weight(i: int, intervals: int) -> real:
+    if i == 0 or i == intervals:
+        return real(0.5)
+    return real(1.0)
 
 
 # ----------------------------------------------------------------------------- texel mapping

@@ -29,11 +29,12 @@ from .geometry import (
     clamp_cosine,
     distance_to_bottom_atmosphere_boundary,
     distance_to_nearest_atmosphere_boundary,
-    radius_along_ray,
     ray_intersects_ground,
+    ray_sample,
     scattering_texel_is_ground_half,
     scattering_texel_to_r_mu_mu_s_nu,
     scattering_uvwz_from_r_mu_mu_s_nu,
+    trapezoid_weight,
 )
 from .interpolation import fetch_scattering_at_texel_r_mu_s
 from .phase import mie_phase, rayleigh_phase
@@ -82,20 +83,6 @@ def sun_in_view_frame(mu: real, mu_s: real, nu: real) -> vec2r:
     if omega_x != real(0.0):
         sun_x = (nu - mu * mu_s) / omega_x
     return vec2r(sun_x, wp.sqrt(wp.max(real(1.0) - sun_x * sun_x - mu_s * mu_s, real(0.0))))
-
-
-@wp.func
-def ray_sample(atmosphere: Atmosphere, r: real, mu: real, mu_s: real, nu: real, d: real) -> vec3r:
-    """(r_d, mu_d, mu_s_d) at distance d along the ray (r, mu) with the sun at (mu_s, nu)."""
-    r_d = radius_along_ray(atmosphere, r, mu, d)
-    return vec3r(r_d, clamp_cosine((r * mu + d) / r_d), clamp_cosine((r * mu_s + d * nu) / r_d))
-
-
-@wp.func
-def trapezoid_weight(i: int, intervals: int) -> real:
-    if i == 0 or i == intervals:
-        return real(0.5)
-    return real(1.0)
 
 
 # Row 0: sum of incident radiance x P_R x d omega; row 1: the same with P_M.

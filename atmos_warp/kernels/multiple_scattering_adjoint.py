@@ -29,9 +29,11 @@ from .geometry import (
     distance_to_bottom_atmosphere_boundary,
     distance_to_nearest_atmosphere_boundary,
     ray_intersects_ground,
+    ray_sample,
     scattering_texel_is_ground_half,
     scattering_texel_to_r_mu_mu_s_nu,
     scattering_uvwz_from_r_mu_mu_s_nu,
+    trapezoid_weight,
 )
 from .interpolation import (
     fetch_scattering,
@@ -39,7 +41,7 @@ from .interpolation import (
     scatter_scattering,
     scatter_scattering_at_texel_r_mu_s,
 )
-from .multiple_scattering import PhaseIntegrals, ray_sample, sun_in_view_frame, trapezoid_weight
+from .multiple_scattering import PhaseIntegrals, sun_in_view_frame
 from .phase import mie_phase, mie_phase_derivative_g, rayleigh_phase
 from .precision import (
     GROUND_ALBEDO,

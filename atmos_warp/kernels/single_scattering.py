@@ -18,15 +18,15 @@ import warp as wp
 from .geometry import (
     Atmosphere,
     altitude_along_ray,
-    clamp_cosine,
     distance_to_nearest_atmosphere_boundary,
-    radius_along_ray,
+    ray_sample,
     scattering_texel_is_ground_half,
     scattering_texel_to_r_mu_mu_s_nu,
+    trapezoid_weight,
 )
 from .precision import MIE_SCATTERING, RAYLEIGH_SCATTERING, SOLAR_IRRADIANCE, real, vec3r
 from .profiles import mie_density, rayleigh_density
-from .transmittance import transmittance_along_ray_from_viewer, transmittance_to_sun, viewer_transmittance_to_top
+from .transmittance import transmittance_from_viewer_to_point, transmittance_to_sun, viewer_transmittance_to_top
 
 
 # Row 0: Rayleigh, row 1: Mie (a matrix rather than a struct: Warp differentiates it plainly).
@@ -52,16 +52,12 @@ def single_scattering_integrals(
     sum_mie = vec3r(real(0.0), real(0.0), real(0.0))
     for i in range(intervals + 1):
         d_i = real(i) * dx
-        r_d = radius_along_ray(atmosphere, r, mu, d_i)
-        mu_s_d = clamp_cosine((r * mu_s + d_i * nu) / r_d)
+        x_d = ray_sample(atmosphere, r, mu, mu_s, nu, d_i)  # (r_d, mu_d, mu_s_d)
         altitude = altitude_along_ray(atmosphere, r, mu, d_i)
-        weight = real(1.0)
-        if i == 0 or i == intervals:
-            weight = real(0.5)
         path = wp.cw_mul(
-            transmittance_along_ray_from_viewer(atmosphere, transmittance, r, mu, d_i, ground, viewer),
-            transmittance_to_sun(atmosphere, transmittance, r_d, mu_s_d),
-        ) * (weight * dx)
+            transmittance_from_viewer_to_point(atmosphere, transmittance, x_d[0], x_d[1], ground, viewer),
+            transmittance_to_sun(atmosphere, transmittance, x_d[0], x_d[2]),
+        ) * (trapezoid_weight(i, intervals) * dx)
         sum_rayleigh += path * rayleigh_density(scalars, altitude)
         sum_mie += path * mie_density(scalars, altitude)
     return RayleighAndMie(sum_rayleigh[0], sum_rayleigh[1], sum_rayleigh[2], sum_mie[0], sum_mie[1], sum_mie[2])

@@ -145,22 +145,13 @@ def transmittance_between_points(
 
 
 @wp.func
-def transmittance_along_ray_from_viewer(
-    atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool, viewer: vec3r
-) -> vec3r:
-    """T between the point (r, mu) and the point at distance d along the ray; `viewer` as above."""
-    r_d = radius_along_ray(atmosphere, r, mu, d)
-    mu_d = clamp_cosine((r * mu + d) / r_d)
-    return transmittance_from_viewer_to_point(atmosphere, table, r_d, mu_d, ground, viewer)
-
-
-@wp.func
 def transmittance_along_ray(
     atmosphere: Atmosphere, table: wp.array2d(dtype=vec3r), r: real, mu: real, d: real, ground: bool
 ) -> vec3r:
     """T between the point (r, mu) and the point at distance d along the ray (GetTransmittance)."""
-    viewer = viewer_transmittance_to_top(atmosphere, table, r, mu, ground)
-    return transmittance_along_ray_from_viewer(atmosphere, table, r, mu, d, ground, viewer)
+    r_d = radius_along_ray(atmosphere, r, mu, d)
+    mu_d = clamp_cosine((r * mu + d) / r_d)
+    return transmittance_between_points(atmosphere, table, r, mu, r_d, mu_d, ground)
 
 
 @wp.func
@@ -187,6 +178,14 @@ ViewerAndPointAdjoints = wp.types.matrix(shape=(2, 3), dtype=real)
 
 
 @wp.func
+def scatter_transmittance_to_top_atmosphere_boundary(
+    atmosphere: Atmosphere, adj_table: wp.array2d(dtype=vec3r), r: real, mu: real, adj_value: vec3r
+):
+    """Adjoint of transmittance_to_top_atmosphere_boundary with respect to the table."""
+    scatter_bilinear(adj_table, transmittance_uv_from_r_mu(atmosphere, r, mu, adj_table.shape[1], adj_table.shape[0]), adj_value)
+
+
+@wp.func
 def scatter_viewer_transmittance_to_top(
     atmosphere: Atmosphere, adj_table: wp.array2d(dtype=vec3r), r: real, mu: real, ground: bool, adj_value: vec3r
 ):
@@ -194,7 +193,7 @@ def scatter_viewer_transmittance_to_top(
     mu_table = mu
     if ground:
         mu_table = -mu
-    scatter_bilinear(adj_table, transmittance_uv_from_r_mu(atmosphere, r, mu_table, adj_table.shape[1], adj_table.shape[0]), adj_value)
+    scatter_transmittance_to_top_atmosphere_boundary(atmosphere, adj_table, r, mu_table, adj_value)
 
 
 @wp.func

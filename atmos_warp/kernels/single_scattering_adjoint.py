@@ -1,0 +1,135 @@
+"""Hand-written adjoint of the single-scattering table (see multiple_scattering_adjoint for why).
+
+Per texel, with path_i = T(x, x_i) T_sun(x_i) w_i dx and rho the density profiles,
+
+  S_R = E_sun beta_R sum_i path_i rho_R(h_i),     S_M = E_sun beta_M,sca sum_i path_i rho_M(h_i),
+
+so, given adj_S_R and adj_S_M: the sums get a_R = adj_S_R E_sun beta_R and a_M likewise;
+path_i gets a_R rho_R + a_M rho_M, which splits between the viewer-to-point ratio and the sun's
+transmittance lookup; rho_X(h_i) gets a_X . path_i, hence H_X gets that times rho_X h / H_X^2;
+E_sun, beta_R and beta_M get the sums times the other factors.
+"""
+
+import warp as wp
+
+from .geometry import (
+    Atmosphere,
+    altitude_along_ray,
+    distance_to_nearest_atmosphere_boundary,
+    ray_sample,
+    scattering_texel_is_ground_half,
+    scattering_texel_to_r_mu_mu_s_nu,
+    trapezoid_weight,
+)
+from .precision import MIE_SCALE_HEIGHT, MIE_SCATTERING, RAYLEIGH_SCALE_HEIGHT, RAYLEIGH_SCATTERING, SOLAR_IRRADIANCE, real, vec3r
+from .profiles import mie_density, rayleigh_density
+from .single_scattering import RayleighAndMie
+from .transmittance import (
+    fraction_of_sun_above_horizon,
+    scatter_transmittance_to_top_atmosphere_boundary,
+    scatter_viewer_transmittance_to_top,
+    transmittance_ratio,
+    transmittance_ratio_adjoint,
+    transmittance_to_top_atmosphere_boundary,
+    viewer_transmittance_to_top,
+)
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def single_scattering_integrals_adjoint(
+    atmosphere: Atmosphere,
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    r: real,
+    mu: real,
+    mu_s: real,
+    nu: real,
+    ground: bool,
+    intervals: int,
+    adj_sum_rayleigh: vec3r,
+    adj_sum_mie: vec3r,
+    adj_scalars: wp.array(dtype=real),
+    adj_transmittance: wp.array2d(dtype=vec3r),
+) -> RayleighAndMie:
+    """Adds the adjoint of single_scattering_integrals, given its sums' adjoints; returns the sums."""
+    dx = distance_to_nearest_atmosphere_boundary(atmosphere, r, mu, ground) / real(intervals)
+    viewer = viewer_transmittance_to_top(atmosphere, transmittance, r, mu, ground)
+    rayleigh_height = scalars[RAYLEIGH_SCALE_HEIGHT]
+    mie_height = scalars[MIE_SCALE_HEIGHT]
+    sum_rayleigh = vec3r(real(0.0), real(0.0), real(0.0))
+    sum_mie = vec3r(real(0.0), real(0.0), real(0.0))
+    adj_viewer = vec3r(real(0.0), real(0.0), real(0.0))
+    adj_rayleigh_height = real(0.0)
+    adj_mie_height = real(0.0)
+    for i in range(intervals + 1):
+        d_i = real(i) * dx
+        x_d = ray_sample(atmosphere, r, mu, mu_s, nu, d_i)  # (r_d, mu_d, mu_s_d)
+        altitude = altitude_along_ray(atmosphere, r, mu, d_i)
+        rayleigh_rho = rayleigh_density(scalars, altitude)
+        mie_rho = mie_density(scalars, altitude)
+        point = viewer_transmittance_to_top(atmosphere, transmittance, x_d[0], x_d[1], ground)
+        to_point = transmittance_ratio(viewer, point, ground)
+        sun_scale = fraction_of_sun_above_horizon(atmosphere, x_d[0], x_d[2]) * (trapezoid_weight(i, intervals) * dx)
+        to_sun = transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, x_d[0], x_d[2])
+        path = wp.cw_mul(to_point, to_sun) * sun_scale
+        sum_rayleigh += path * rayleigh_rho
+        sum_mie += path * mie_rho
+        # d rho / d H = rho h / H^2
+        adj_rayleigh_height += wp.dot(adj_sum_rayleigh, path) * rayleigh_rho * altitude / (rayleigh_height * rayleigh_height)
+        adj_mie_height += wp.dot(adj_sum_mie, path) * mie_rho * altitude / (mie_height * mie_height)
+        adj_path = (adj_sum_rayleigh * rayleigh_rho + adj_sum_mie * mie_rho) * sun_scale
+        scatter_transmittance_to_top_atmosphere_boundary(atmosphere, adj_transmittance, x_d[0], x_d[2], wp.cw_mul(adj_path, to_point))
+        adjoints = transmittance_ratio_adjoint(viewer, point, ground, wp.cw_mul(adj_path, to_sun))
+        adj_viewer += vec3r(adjoints[0, 0], adjoints[0, 1], adjoints[0, 2])
+        scatter_viewer_transmittance_to_top(
+            atmosphere, adj_transmittance, x_d[0], x_d[1], ground, vec3r(adjoints[1, 0], adjoints[1, 1], adjoints[1, 2])
+        )
+    scatter_viewer_transmittance_to_top(atmosphere, adj_transmittance, r, mu, ground, adj_viewer)
+    wp.atomic_add(adj_scalars, RAYLEIGH_SCALE_HEIGHT, adj_rayleigh_height)
+    wp.atomic_add(adj_scalars, MIE_SCALE_HEIGHT, adj_mie_height)
+    return RayleighAndMie(sum_rayleigh[0], sum_rayleigh[1], sum_rayleigh[2], sum_mie[0], sum_mie[1], sum_mie[2])
+
+
+@wp.kernel
+def single_scattering_table_adjoint(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    scalars: wp.array(dtype=real),
+    transmittance: wp.array2d(dtype=vec3r),
+    intervals: int,
+    adj_rayleigh: wp.array4d(dtype=vec3r),
+    adj_mie: wp.array4d(dtype=vec3r),
+    adj_spectral: wp.array(dtype=vec3r),
+    adj_scalars: wp.array(dtype=real),
+    adj_transmittance: wp.array2d(dtype=vec3r),
+    r_offset: int,
+):
+    """Adjoint of compute_single_scattering_table: reads the adjoints of its two tables."""
+    i_r_local, i_mu, i_nu, i_mu_s = wp.tid()
+    i_r = i_r_local + r_offset
+    size_mu = adj_rayleigh.shape[1]
+    x = scattering_texel_to_r_mu_mu_s_nu(
+        atmosphere, i_r, i_mu, i_nu, i_mu_s, adj_rayleigh.shape[0], size_mu, adj_rayleigh.shape[2], adj_rayleigh.shape[3]
+    )
+    ground = scattering_texel_is_ground_half(i_mu, size_mu)
+    solar = spectral[SOLAR_IRRADIANCE]
+    rayleigh_beta = spectral[RAYLEIGH_SCATTERING]
+    mie_beta = spectral[MIE_SCATTERING]
+    adj_r = adj_rayleigh[i_r, i_mu, i_nu, i_mu_s]
+    adj_m = adj_mie[i_r, i_mu, i_nu, i_mu_s]
+    sums = single_scattering_integrals_adjoint(
+        atmosphere, scalars, transmittance, x[0], x[1], x[2], x[3], ground, intervals,
+        wp.cw_mul(wp.cw_mul(adj_r, solar), rayleigh_beta), wp.cw_mul(wp.cw_mul(adj_m, solar), mie_beta),
+        adj_scalars, adj_transmittance,
+    )
+    rayleigh_sum = vec3r(sums[0, 0], sums[0, 1], sums[0, 2])
+    mie_sum = vec3r(sums[1, 0], sums[1, 1], sums[1, 2])
+    wp.atomic_add(
+        adj_spectral,
+        SOLAR_IRRADIANCE,
+        wp.cw_mul(wp.cw_mul(adj_r, rayleigh_sum), rayleigh_beta) + wp.cw_mul(wp.cw_mul(adj_m, mie_sum), mie_beta),
+    )
+    wp.atomic_add(adj_spectral, RAYLEIGH_SCATTERING, wp.cw_mul(wp.cw_mul(adj_r, rayleigh_sum), solar))
+    wp.atomic_add(adj_spectral, MIE_SCATTERING, wp.cw_mul(wp.cw_mul(adj_m, mie_sum), solar))
