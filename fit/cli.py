@@ -148,7 +148,7 @@ def command_fit(args: argparse.Namespace) -> None:
         progress=progress,
         white_balance=args.white_balance,
     )
-    written = write_fit_outputs(args.output, result, samples, photo=photos[0] if len(photos) == 1 else (photos or None))
+    written = write_fit_outputs(args.output, result, samples, photo=photos or None)
     print(
         f"fit {'converged' if result.converged else 'did NOT converge'} in {result.steps} steps ({result.wall_s:.1f} s): "
         f"loss {result.loss_initial:.4g} -> {result.loss_final:.4g}; {result.message}",
@@ -157,6 +157,11 @@ def command_fit(args: argparse.Namespace) -> None:
     paths = written.values() if isinstance(written, dict) else written
     for path in paths:
         print(f"  wrote {path}", file=sys.stderr)
+    from .report import implausible_summary
+
+    implausible = implausible_summary(json.loads(written["report"].read_text()))
+    if implausible:
+        print(f"  note: outside the ranges of clear Earth skies: {implausible} (see 'plausibility' in the report)", file=sys.stderr)
     if not result.converged:
         raise SystemExit(3)
 

@@ -11,18 +11,22 @@
   at 550 nm (Mie extinction x H_M; the extinction interpolated in log-log if 550 nm is not a
   model wavelength), the Rayleigh optical depth at 550 nm, the Mie single-scattering albedo,
   and the Angstrom exponent of the aerosol extinction (least-squares slope of -ln(beta_M)
-  against ln(lambda); only meaningful when a per-wavelength Mie key was free);
+  against ln(lambda); only meaningful when a per-wavelength Mie key was free); and
+  ``plausibility``: each fitted or derived quantity beside the range clear Earth skies show
+  (`EARTH_PLAUSIBLE_RANGES`), with a verdict;
 * ``FITTED.convergence.png``: the loss after every solver step, log scale, one colour per stage;
 * ``FITTED.residual.png``: observed and fitted values and their relative difference against
-  view zenith and against azimuth from the sun (initial model in grey); for a photograph
-  (`photo` a `fit.photo.PhotoSamples` with `sample_pixels` and `sky_mask`) a second row of
-  images: the observed photo (the image itself if `photo_image` is given, else the samples
-  spread over the sky by nearest neighbour), the fitted model at the sample pixels spread the
-  same way, and their relative difference in luminance.
+  view zenith and against azimuth from the sun (initial model in grey); for each photograph a
+  row of images: the observed photo (sample pixels marked), the fitted sky rendered from the
+  fitted tables at every sky pixel of the photo's camera (with the fit's exposure and white
+  balance), and their relative difference in luminance, pixel by pixel. Without the camera
+  (a bare `fit.photo.PhotoSamples`) the model is shown at the sample pixels, spread over the
+  sky by nearest neighbour.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -62,8 +66,10 @@ def write_fit_outputs(output_json_path, result, samples, photo=None, *, photo_im
     """Write the parameters, the report and the two pictures of a fit (module text); returns their paths.
 
     `samples` must be the samples that were fitted (same order: the report pairs them with
-    `result.model_values_final`). `photo_image` (optional): the photograph, an (H, W, 3)
-    linear array or a `render.image_io.LoadedImage`, for the observed-photo panel.
+    `result.model_values_final`). `photo`: for a photo fit, what `fit.cli.photo_samples`
+    returns per photo, a (PhotoSamples, image, camera) tuple, or a list of them (one row of
+    image panels each); or a bare PhotoSamples, with `photo_image` (optional) the photograph,
+    an (H, W, 3) linear array or a `render.image_io.LoadedImage`.
     """
     paths = output_paths(output_json_path)
     result.parameters.save(paths["parameters"])
@@ -71,8 +77,29 @@ def write_fit_outputs(output_json_path, result, samples, photo=None, *, photo_im
     report["outputs"] = {name: path.name for name, path in paths.items()}
     write_text_atomic(paths["report"], json.dumps(_json_safe(report), indent=2) + "\n")
     _save_figure(plot_convergence(result), paths["convergence"])
-    _save_figure(plot_residuals(result, samples, photo, photo_image), paths["residual"])
+    _save_figure(plot_residuals(result, samples, _photo_views(photo, photo_image)), paths["residual"])
     return paths
+
+
+@dataclasses.dataclass
+class PhotoView:
+    """One fitted photograph: its PhotoSamples, the image (or None) and the camera (or None)."""
+
+    photo: Any
+    image: Any = None
+    camera: Any = None
+
+
+def _photo_views(photo, photo_image=None) -> list[PhotoView]:
+    if photo is None:
+        return []
+    if isinstance(photo, PhotoView):
+        return [photo]
+    if isinstance(photo, tuple) and len(photo) == 3 and hasattr(photo[0], "sky_mask"):
+        return [PhotoView(*photo)]
+    if isinstance(photo, list):
+        return [view for item in photo for view in _photo_views(item)]
+    return [PhotoView(photo, photo_image, None)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -119,6 +146,7 @@ def fit_report(result, samples) -> dict[str, Any]:
         "history_stage": result.history_stage,
     }
     report.update(physical_summary(parameters, result.free))
+    report["plausibility"] = plausibility(report, parameters, result.free)
     if result.initial_parameters is not None:
         initial = physical_summary(result.initial_parameters, result.free)
         report["initial_aerosol_optical_depth_550nm"] = initial["aerosol_optical_depth_550nm"]
@@ -167,6 +195,56 @@ def physical_summary(parameters: AtmosphereParameters, free=()) -> dict[str, Any
         summary["angstrom_exponent"] = None
         summary["angstrom_note"] = "needs at least two wavelengths"
     return summary
+
+
+#: What clear skies on Earth show (key or derived quantity -> (low, high, why)). A fit outside
+#: these is not wrong as a fit, but its numbers do not describe a real atmosphere: the samples
+#: did not constrain them, or something else (tone mapping, vignetting, clouds) shaped the sky.
+EARTH_PLAUSIBLE_RANGES: dict[str, tuple[float, float, str]] = {
+    "rayleigh_scale_height_m": (7000.0, 9000.0, "molecular scale height RT/Mg at 220-300 K"),
+    "mie_scale_height_m": (300.0, 5000.0, "boundary-layer to lofted aerosol"),
+    "mie_phase_g": (0.55, 0.9, "asymmetry of tropospheric aerosols"),
+    "ground_albedo": (0.02, 0.9, "water 0.06 to fresh snow 0.9"),
+    "aerosol_optical_depth_550nm": (0.01, 1.5, "the cleanest remote skies to very hazy (Bruneton's demo Earth: 0.005)"),
+    "mie_single_scattering_albedo": (0.75, 1.0, "soot-rich to purely scattering aerosol"),
+    "angstrom_exponent": (-0.5, 2.7, "coarse dust to fine smoke"),
+    "rayleigh_optical_depth_550nm": (0.06, 0.11, "sea level to about 3 km (pressure)"),
+}
+
+
+def plausibility(report: dict[str, Any], parameters: AtmosphereParameters, free=()) -> dict[str, Any]:
+    """Each fitted (or derived) quantity beside the range clear Earth skies show, with a verdict."""
+    values: dict[str, Any] = {}
+    names = {name.split("[", 1)[0] for name in free}
+    for key in ("rayleigh_scale_height_m", "mie_scale_height_m", "mie_phase_g", "ground_albedo"):
+        if key in names:
+            values[key] = getattr(parameters, key)
+    if names & {"mie_scattering_per_m", "mie_extinction_per_m", "mie_scale_height_m"}:
+        values["aerosol_optical_depth_550nm"] = report.get("aerosol_optical_depth_550nm")
+        values["mie_single_scattering_albedo"] = report.get("mie_single_scattering_albedo")
+    if names & {"rayleigh_scattering_per_m", "rayleigh_scale_height_m"}:
+        values["rayleigh_optical_depth_550nm"] = report.get("rayleigh_optical_depth_550nm")
+    if "angstrom_note" in report and str(report["angstrom_note"]).startswith("fitted"):
+        values["angstrom_exponent"] = report.get("angstrom_exponent")
+    out = {}
+    for name, value in values.items():
+        if value is None:
+            continue
+        low, high, why = EARTH_PLAUSIBLE_RANGES[name]
+        numbers = [float(v) for v in np.atleast_1d(value) if v is not None]
+        inside = all(low <= v <= high for v in numbers)
+        out[name] = {"value": value, "earth_range": [low, high], "range_source": why, "plausible": bool(inside)}
+    return out
+
+
+def implausible_summary(report: dict[str, Any]) -> str:
+    """One line naming the fitted quantities outside Earth's ranges ('' if none)."""
+    parts = []
+    for name, entry in report.get("plausibility", {}).items():
+        if not entry["plausible"]:
+            values = ", ".join(f"{float(v):.4g}" for v in np.atleast_1d(entry["value"]))
+            parts.append(f"{name} {values} (Earth: {entry['earth_range'][0]:g}-{entry['earth_range'][1]:g})")
+    return "; ".join(parts)
 
 
 def _json_safe(value):
@@ -236,17 +314,19 @@ def _channel_colours(channels) -> list:
     return [colormap(np.clip((w - 380.0) / (720.0 - 380.0), 0.0, 1.0)) for w in wavelengths]
 
 
-def plot_residuals(result, samples, photo=None, photo_image=None):
-    """Observed vs fitted and relative differences against view zenith and azimuth (+ photo panels)."""
+def plot_residuals(result, samples, photos: list[PhotoView] = ()):
+    """Observed vs fitted and relative differences against view zenith and azimuth (+ a row of
+    image panels per photo)."""
     observed = np.asarray(samples.values, dtype=np.float64)
     fitted = np.asarray(result.model_values_final, dtype=np.float64)
     initial = np.asarray(result.model_values_initial, dtype=np.float64) if result.model_values_initial is not None else None
     if fitted.shape != observed.shape:
         raise ValueError(f"the samples have shape {observed.shape} but the fit's model values {fitted.shape}: pass the fitted samples")
-    has_photo = photo is not None and getattr(photo, "sample_pixels", None) is not None and getattr(photo, "sky_mask", None) is not None
-    rows = 3 if has_photo else 2
-    figure = plt.figure(figsize=(12, 4.0 * rows))
-    grid = figure.add_gridspec(rows, 6)
+    photos = [view for view in photos if getattr(view.photo, "sample_pixels", None) is not None and getattr(view.photo, "sky_mask", None) is not None]
+    # Two rows of plots, then two rows of image panels per photo (observed | fitted, difference).
+    heights = [4.0, 4.0] + [3.4, 3.4] * len(photos)
+    figure = plt.figure(figsize=(12, sum(heights)))
+    grid = figure.add_gridspec(len(heights), 6, height_ratios=heights)
     colours = _channel_colours(samples.channels)
     angles = {"view zenith (deg)": np.asarray(samples.view_zenith_deg), "azimuth from the sun (deg)": np.asarray(samples.azimuth_deg)}
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -281,8 +361,10 @@ def plot_residuals(result, samples, photo=None, photo_image=None):
             bottom.legend(fontsize=7, ncol=2, loc="best")
     rms = ", ".join(f"{k} {100 * v:.1f}%" for k, v in result.rel_rms_final.items())
     figure.suptitle(f"relative RMS after the fit: {rms}", fontsize=10)
-    if has_photo:
-        _photo_panels(figure, grid, samples, photo, photo_image, observed, fitted)
+    groups = np.asarray(samples.group)
+    for row, view in zip(range(2, len(heights), 2), photos):
+        own = groups == view.photo.samples.group[0] if len(photos) > 1 else np.ones(len(groups), dtype=bool)
+        _photo_panels(figure, grid, row, result, samples, view, observed[own], fitted[own])
     figure.tight_layout()
     return figure
 
@@ -309,8 +391,40 @@ def _display(rgb: np.ndarray, exposure: float) -> np.ndarray:
     return np.clip(shown, 0.0, 1.0)
 
 
-def _photo_panels(figure, grid, samples, photo, photo_image, observed, fitted) -> None:
-    """Observed photo, model at the sample pixels, relative difference in luminance (nearest-neighbour spread)."""
+def model_sky_colours(result, view: PhotoView, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The fitted model's colour (n, 3) at pixel centres (cols, rows) of a photo's camera.
+
+    From tables of the fit's final size at the fitted parameters, times the fit's exposure (and
+    white balance) of the photo's group: the quantity compared with the photo's pixels.
+    """
+    from atmos_warp.lookups import sky_coordinates
+    from atmos_warp.precompute import AtmospherePrecomputation
+    from atmos_warp.spectrum import spectral_radiance_to_linear_srgb_matrix
+    from fit.photo import zenith_azimuth_deg_of_directions
+    from fit.samples import wrap_azimuth_deg
+
+    photo = view.photo
+    parameters = result.parameters
+    directions, _ = view.camera.pixel_to_direction(cols, rows)
+    zenith_deg, azimuth_deg = zenith_azimuth_deg_of_directions(directions)
+    coordinates = sky_coordinates(
+        parameters,
+        float(np.asarray(photo.samples.altitude_m)[0]),
+        np.radians(zenith_deg),
+        np.radians(photo.sun_zenith_deg),
+        np.radians(wrap_azimuth_deg(azimuth_deg - photo.sun_azimuth_deg)),
+    )
+    with AtmospherePrecomputation(parameters, result.sizes, result.orders, workers=1) as tables:
+        radiance = tables.run().to_channels(tables.sky_radiance(*coordinates)[0])
+    colours = radiance @ spectral_radiance_to_linear_srgb_matrix(parameters.wavelengths_nm).T
+    group = int(photo.samples.group[0])
+    exposure = result.exposure_final[result.group_ids.index(group)] if result.group_ids else result.exposure_final[0]
+    return colours * np.asarray(exposure, dtype=np.float64)
+
+
+def _photo_panels(figure, grid, row: int, result, samples, view: PhotoView, observed, fitted) -> None:
+    """Observed photo and fitted sky in grid row `row`, their relative difference in luminance below."""
+    photo = view.photo
     mask = np.asarray(photo.sky_mask, dtype=bool)
     height, width = mask.shape
     step = max(1, int(math.ceil(max(height, width) / IMAGE_PANEL_SIDE)))
@@ -322,27 +436,43 @@ def _photo_panels(figure, grid, samples, photo, photo_image, observed, fitted) -
     colours_fitted = fitted if samples.is_rgb else np.repeat(fitted.mean(axis=1, keepdims=True), 3, axis=1)
     luminance_observed = colours_observed @ LINEAR_SRGB_LUMINANCE_WEIGHTS
     exposure = 0.9 / max(float(np.percentile(luminance_observed[luminance_observed > 0], 99)) if np.any(luminance_observed > 0) else 1.0, 1e-30)
-    if photo_image is not None:
-        image = np.asarray(getattr(photo_image, "rgb", photo_image), dtype=np.float64)[::step, ::step, :3]
+    image = None
+    if view.image is not None:
+        image = np.asarray(getattr(view.image, "rgb", view.image), dtype=np.float64)[::step, ::step, :3]
         observed_panel = _display(image, exposure)
-        observed_title = "observed photo"
+        observed_title = "observed photo (dots: samples)"
     else:
         observed_panel = _display(_nearest_fill(shape, small_pixels, colours_observed, small_mask), exposure)
         observed_title = "observed (samples, nearest)"
-    model_panel = _display(_nearest_fill(shape, small_pixels, colours_fitted, small_mask), exposure)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        difference = (colours_fitted @ LINEAR_SRGB_LUMINANCE_WEIGHTS) / luminance_observed - 1.0
-    difference_panel = _nearest_fill(shape, small_pixels, difference[:, None], small_mask)[..., 0]
-    finite = difference[np.isfinite(difference)]
+    if view.camera is not None and samples.is_rgb and image is not None:
+        # The fitted sky at every displayed sky pixel, compared with the photo pixel by pixel.
+        sky_rows, sky_cols = np.nonzero(small_mask)
+        model = np.full(shape + (3,), np.nan)
+        model[sky_rows, sky_cols] = model_sky_colours(result, view, sky_cols * step + 0.5 * step, sky_rows * step + 0.5 * step)
+        model_panel = _display(model, exposure)
+        model_title = "fitted sky (from the fitted tables)"
+        with np.errstate(divide="ignore", invalid="ignore"):
+            difference_panel = (model @ LINEAR_SRGB_LUMINANCE_WEIGHTS) / (image @ LINEAR_SRGB_LUMINANCE_WEIGHTS) - 1.0
+        difference_panel = np.where(small_mask, difference_panel, np.nan)
+        difference_title = "(fitted - observed) / observed, luminance, per pixel"
+    else:
+        model_panel = _display(_nearest_fill(shape, small_pixels, colours_fitted, small_mask), exposure)
+        model_title = "fitted model (at samples, nearest)"
+        with np.errstate(divide="ignore", invalid="ignore"):
+            difference = (colours_fitted @ LINEAR_SRGB_LUMINANCE_WEIGHTS) / luminance_observed - 1.0
+        difference_panel = _nearest_fill(shape, small_pixels, difference[:, None], small_mask)[..., 0]
+        difference_title = "(fitted - observed) / observed, luminance"
+    finite = difference_panel[np.isfinite(difference_panel)]
     limit = max(0.05, float(np.percentile(np.abs(finite), 98))) if finite.size else 0.2
-    for column, (panel, title) in enumerate(((observed_panel, observed_title), (model_panel, "fitted model (at samples, nearest)"))):
-        axes = figure.add_subplot(grid[2, 2 * column : 2 * column + 2])
+    for column, (panel, title) in enumerate(((observed_panel, observed_title), (model_panel, model_title))):
+        axes = figure.add_subplot(grid[row, 3 * column : 3 * column + 3])
         axes.imshow(panel, interpolation="nearest")
-        axes.scatter(small_pixels[:, 0], small_pixels[:, 1], s=1, color="lime", alpha=0.4)
+        if column == 0:
+            axes.scatter(small_pixels[:, 0], small_pixels[:, 1], s=1, color="lime", alpha=0.4)
         axes.set_title(title, fontsize=9)
         axes.axis("off")
-    axes = figure.add_subplot(grid[2, 4:6])
+    axes = figure.add_subplot(grid[row + 1, 1:5])
     shown = axes.imshow(difference_panel, cmap="RdBu_r", vmin=-limit, vmax=limit, interpolation="nearest")
-    axes.set_title("(fitted - observed) / observed, luminance", fontsize=9)
+    axes.set_title(difference_title, fontsize=9)
     axes.axis("off")
     figure.colorbar(shown, ax=axes, fraction=0.046, pad=0.04)

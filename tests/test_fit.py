@@ -383,6 +383,64 @@ def test_report_writes_every_output_for_a_photo(tmp_path):
     assert report["conversion_method"] == "sparse-lambda-3"
     assert report["aerosol_optical_depth_550nm"] == pytest.approx(earth().mie_extinction_per_m[1] * 1200.0)
     assert report["angstrom_exponent"] == pytest.approx(0.0, abs=1e-9)
+    assert report["plausibility"]["mie_phase_g"] == {
+        "value": 0.8, "earth_range": [0.55, 0.9], "range_source": "asymmetry of tropospheric aerosols", "plausible": True}
+
+
+def test_the_fitted_sky_of_a_photo_residual_is_the_renderers_picture_of_the_fit(tmp_path):
+    """The residual figure's fitted-sky panel (model_sky_colours) is what render_image draws of the
+    fitted atmosphere, times the fit's exposure; and a photo fit's figure gets its image rows."""
+    from fit.photo import photo_to_samples
+    from fit.report import PhotoView, model_sky_colours
+    from fit.solve import FitResult
+    from render.cameras import Camera
+    from render.image import render_image
+    from render.image_io import LoadedImage
+
+    parameters = earth().replace(mie_phase_g=0.7)
+    camera = Camera("equirect", 96, 48)
+    tables = precompute_tables(parameters, "tiny", 4)
+    sun_zenith, sun_azimuth = 70.0, 40.0
+    picture = render_image(tables, camera, sun_zenith_rad=math.radians(sun_zenith), sun_azimuth_rad=math.radians(sun_azimuth),
+                           include_sun_disc=False).rgb
+    photo = photo_to_samples(LoadedImage(rgb=picture, source_format="exr", nonfinite_pixels=0), camera, sun_zenith_deg=sun_zenith,
+                             sun_azimuth_deg=sun_azimuth, n_samples=40)
+    exposure = 2.5
+    result = FitResult(
+        parameters=parameters, loss_initial=0.1, loss_final=0.01, rel_rms_initial={"R": 0.3, "G": 0.2, "B": 0.1},
+        rel_rms_final={"R": 0.01, "G": 0.01, "B": 0.01}, steps=1, wall_s=1.0, free=("mie_phase_g",), std_error={"mie_phase_g": 0.01},
+        history=[0.1, 0.01], converged=True, message="test", history_stage=["final", "final"], sizes="tiny", orders=4,
+        model_values_initial=photo.samples.values, model_values_final=photo.samples.values * exposure,
+        exposure_final=[exposure], group_ids=[0], relative=True,
+    )
+    view = PhotoView(photo, LoadedImage(rgb=picture, source_format="exr", nonfinite_pixels=0), camera)
+    rows, cols = np.nonzero(photo.sky_mask)
+    fitted_sky = model_sky_colours(result, view, cols + 0.5, rows + 0.5)
+    np.testing.assert_allclose(fitted_sky, exposure * picture[rows, cols], rtol=2e-3)
+
+    paths = write_fit_outputs(tmp_path / "fit.json", result, photo.samples, photo=[(photo, view.image, camera)])
+    assert paths["residual"].stat().st_size > 0
+
+
+def test_plausibility_flags_what_no_clear_earth_sky_shows():
+    from fit.report import implausible_summary, plausibility
+
+    free = ("rayleigh_scale_height_m", "mie_phase_g", "mie_scattering_per_m")
+    e = earth()
+    hazy = e.replace(mie_phase_g=0.75, mie_scale_height_m=1600.0, mie_scattering_per_m=[2 * v for v in e.mie_scattering_per_m],
+                     mie_extinction_per_m=[2 * v for v in e.mie_extinction_per_m])  # AOD 0.014
+    report = physical_summary(hazy, free)
+    verdicts = plausibility(report, hazy, free)
+    assert set(verdicts) == {"rayleigh_scale_height_m", "mie_phase_g", "aerosol_optical_depth_550nm",
+                             "mie_single_scattering_albedo", "rayleigh_optical_depth_550nm"}
+    assert all(entry["plausible"] for entry in verdicts.values())
+    assert implausible_summary({"plausibility": verdicts}) == ""
+
+    odd = earth().replace(rayleigh_scale_height_m=13768.0, mie_phase_g=0.53)
+    verdicts = plausibility(physical_summary(odd, free), odd, free)
+    assert not verdicts["rayleigh_scale_height_m"]["plausible"] and not verdicts["mie_phase_g"]["plausible"]
+    line = implausible_summary({"plausibility": verdicts})
+    assert "rayleigh_scale_height_m 1.377e+04 (Earth: 7000-9000)" in line and "mie_phase_g 0.53" in line
 
 
 def test_physical_summary_of_a_spectral_aerosol():
