@@ -12,7 +12,10 @@ wavelength, whose gradient is dropped):
 
 Each stage writes a new array (no array is written twice), so the tape can replay the adjoints
 of every launch; the gradient of anything computed from the tables with respect to every
-parameter comes from one backward pass.
+parameter comes from one backward pass. The three heavy 4D stages (single scattering, density,
+ray integral) put hand-written adjoints on the tape (`kernels/*_adjoint.py`, 2-3x faster than
+Warp's replay of their loops); the others keep Warp's. With two processes the forward launches
+of the 4D stages and their adjoints are split by r rows (`atmos_warp.parallel`).
 """
 
 from __future__ import annotations
@@ -73,7 +76,9 @@ class AtmospherePrecomputation:
     """Runs the precomputation on Warp's CPU backend and keeps its arrays for lookups and gradients.
 
     Use `precompute_tables` for plain tables; use this class directly (requires_grad=True) for
-    gradients: run(), then `sky_radiance(...)` inside the same recording, then `gradients(...)`.
+    gradients: run(), then `sky_radiance(...)` inside the same recording, then `gradients(...)`
+    as often as needed, then `close()` (or use it as a context manager), which stops the worker
+    process a large differentiable precompute keeps for its backward passes.
     """
 
     def __init__(

@@ -70,9 +70,17 @@ def benchmark_samples(count: int, truth, sizes: str = "small", seed: int = 0) ->
                       values=values, channels=tuple(f"L_{int(w)}" for w in truth.wavelengths_nm), group=group)
 
 
-def pass_timings(samples: SkySamples, sizes: str, repeats: int = 3) -> tuple[float, float]:
+#: Every fittable key, one free value per wavelength where a key has several: the most a fit can free.
+ALL_FREE = (
+    "solar_irradiance_w_m2_nm[*]", "rayleigh_scattering_per_m[*]", "rayleigh_scale_height_m", "mie_scale_height_m",
+    "mie_scattering_per_m[*]", "mie_extinction_per_m[*]", "mie_phase_g", "ozone_absorption_per_m[*]",
+    "ozone_center_altitude_m", "ozone_width_m", "ground_albedo[*]",
+)
+
+
+def pass_timings(samples: SkySamples, sizes: str, repeats: int = 3, free=DEFAULT_FREE) -> tuple[float, float]:
     """Median seconds of one forward (precomputation + lookup) and one gradient (tape backward) at the start."""
-    model = SkyModel(samples, earth(), DEFAULT_FREE, True, sizes=sizes)
+    model = SkyModel(samples, earth(), free, True, sizes=sizes)
     values = [np.asarray(v) for v in model.values_tuple(jnp.asarray(model.initial_theta()))]
     forward, backward = [], []
     for _ in range(repeats + 1):  # the first run compiles or loads the kernels
@@ -101,9 +109,13 @@ def main(argv=None) -> int:
         label = f"{len(samples)} samples"
         forward, gradient = pass_timings(samples, args.sizes)
         coarse_forward, coarse_gradient = pass_timings(samples, "tiny")
+        one_forward, one_gradient = pass_timings(samples, args.sizes, free=("mie_phase_g",))
+        all_forward, all_gradient = pass_timings(samples, args.sizes, free=ALL_FREE)
         rows += [
             (f"forward ({args.sizes} tables + lookup)", label, forward, 1.0, "x forward"),
             (f"gradient ({args.sizes}, tape backward)", label, gradient, gradient / forward, "x forward"),
+            ("gradient, 1 free parameter", label, one_gradient, one_gradient / one_forward, "x its forward"),
+            (f"gradient, all {len(ALL_FREE)} keys free (23 values)", label, all_gradient, all_gradient / all_forward, "x its forward"),
             ("forward (tiny tables + lookup)", label, coarse_forward, coarse_forward / forward, f"x {args.sizes} forward"),
             ("gradient (tiny, tape backward)", label, coarse_gradient, coarse_gradient / coarse_forward, "x tiny forward"),
         ]

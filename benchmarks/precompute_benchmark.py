@@ -94,8 +94,7 @@ def main() -> None:
     env = dict(os.environ, PYTHONPATH=str(REPOSITORY), WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache")))
     for size in args.sizes.split(","):
         for n in (int(x) for x in args.wavelengths.split(",")):
-            # Backward at Bruneton size with 47 wavelengths needs ~16 GB of tape; measure it at 3.
-            backward = not args.no_backward and not (size == "bruneton" and n > 3)
+            backward = not args.no_backward
             child = f"{size}:{n}:{args.orders}:{int(backward)}"
             output = subprocess.run(
                 [sys.executable, __file__, "--child", child], env=env, capture_output=True, text=True, check=True
