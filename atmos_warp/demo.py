@@ -225,8 +225,24 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
     fitted = report.get("fitted_values", {})
     initial = report.get("initial_values", {})
     errors = report.get("std_error", {})
+    plausibility = report.get("plausibility", {})
+
+    def earth_range(key: str) -> str:
+        entry = plausibility.get(key)
+        if entry is None:
+            return ""
+        low, high = entry["earth_range"]
+        verdict = "yes" if entry["plausible"] else "<b>no</b>"
+        return f"{verdict} ({low:g} to {high:g})"
+
     for key in report.get("free", []):
-        rows.append(f"<tr><td>{html.escape(key)}</td><td>{cell(initial.get(key, ''))}</td><td>{cell(fitted.get(key, ''))}</td><td>{cell(errors.get(key, ''))}</td></tr>")
+        rows.append(
+            f"<tr><td>{html.escape(key)}</td><td>{cell(initial.get(key, ''))}</td><td>{cell(fitted.get(key, ''))}</td>"
+            f"<td>{cell(errors.get(key, ''))}</td><td>{earth_range(key)}</td></tr>"
+        )
+    for key in ("aerosol_optical_depth_550nm", "mie_single_scattering_albedo", "rayleigh_optical_depth_550nm"):
+        if key in plausibility:
+            rows.append(f"<tr><td>{html.escape(key)} (derived)</td><td></td><td>{cell(plausibility[key]['value'])}</td><td></td><td>{earth_range(key)}</td></tr>")
     summary = "".join(
         f"<tr><td>{html.escape(name)}</td><td>{cell(report.get(name, ''))}</td></tr>"
         for name in ("loss_initial", "loss_final", "rel_rms_initial", "rel_rms_final", "steps", "wall_s", "converged", "message", "conversion_method", "aerosol_optical_depth_550nm")
@@ -243,7 +259,9 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
 <body><h1>atmos-warp demo: a sunset photo, its fitted atmosphere, the planet</h1>
 <p>Photo: venice_sunset_1k.exr (Greg Zaal, Poly Haven, CC0). Fitted parameters: <a href="fitted.json">fitted.json</a>, report: <a href="fitted.report.json">fitted.report.json</a>.</p>
 <h2>Fitted parameters (1-sigma from the Gauss-Newton approximation)</h2>
-<table><tr><th>key</th><th>start</th><th>fitted</th><th>std error</th></tr>{''.join(rows)}</table>
+<table><tr><th>key</th><th>start</th><th>fitted</th><th>std error</th><th>seen in clear Earth skies?</th></tr>{''.join(rows)}</table>
+<p>Relative colours of one photo constrain some parameters poorly (and a photo's processing shapes its sky): a good
+fit can still land outside what real skies show; the last column says where.</p>
 <h2>Fit</h2><table>{summary}</table>
 <h2>Pictures</h2>{figures}
 <h2>Timings (s)</h2><table>{timings}</table>
