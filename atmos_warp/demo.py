@@ -228,7 +228,7 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
     plausibility = report.get("plausibility", {})
 
     def earth_range(key: str) -> str:
-        entry = plausibility.get(key)
+        entry = plausibility.get(key.split("[", 1)[0])  # 'ground_albedo[*]' -> 'ground_albedo'
         if entry is None:
             return ""
         low, high = entry["earth_range"]

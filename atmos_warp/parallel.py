@@ -179,6 +179,7 @@ class RowSplitter:
         )
         self._connection = _PipeConnection(self._process.stdout, self._process.stdin)
         self._scratch: dict[tuple, wp.array] = {}
+        self._broken = ""  # the kernel an interruption stopped, if any
 
     def launch(
         self,
@@ -207,20 +208,29 @@ class RowSplitter:
         if adj_inputs is not None:
             worker_adj = self._with_scratch("adjoint", adj_inputs, adj_accumulated, pairs)
             adjoint_arguments = [self.shared.describe(value) for value in worker_adj] + [("none",)]
+        if self._broken:
+            raise RuntimeError(f"the worker process was stopped by an earlier interruption ({self._broken}); "
+                               "start a new precomputation")
         self._connection.send((module_name, kernel_name, worker_dim, arguments, adjoint_arguments))
-        if half:
-            main_dim = (half,) + tuple(dim[1:])
-            if adj_inputs is None:
-                wp.launch(kernel, dim=main_dim, inputs=[*inputs, 0], device="cpu", record_tape=False)
-            else:
-                wp.launch(
-                    kernel, dim=main_dim, inputs=[*inputs, 0], adj_inputs=[*adj_inputs, None], adjoint=True,
-                    device="cpu", record_tape=False,
-                )
         try:
+            if half:
+                main_dim = (half,) + tuple(dim[1:])
+                if adj_inputs is None:
+                    wp.launch(kernel, dim=main_dim, inputs=[*inputs, 0], device="cpu", record_tape=False)
+                else:
+                    wp.launch(
+                        kernel, dim=main_dim, inputs=[*inputs, 0], adj_inputs=[*adj_inputs, None], adjoint=True,
+                        device="cpu", record_tape=False,
+                    )
             error = self._connection.recv()
         except EOFError:
             raise RuntimeError(f"worker process died in {kernel_name} (exit status {self._process.wait()})") from None
+        except BaseException:
+            # Interrupted (Ctrl-C) with the worker's reply unread: its protocol is out of step and
+            # its rows half written. Stop it; later launches refuse instead of mixing results.
+            self._broken = kernel_name
+            self._process.kill()
+            raise
         if error is not None:
             raise RuntimeError(f"worker process failed in {kernel_name}: {error}")
         for original, scratch in pairs:

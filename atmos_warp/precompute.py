@@ -24,6 +24,7 @@ import math
 import os
 import sys
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -104,13 +105,14 @@ class AtmospherePrecomputation:
         self.progress = progress or (lambda message: None)
         self.device = "cpu"
         self.tape = wp.Tape() if requires_grad else None
-        # The density and ray-integral stages have adjoints of their own (multiple_scattering_adjoint),
-        # 2-3x faster than Warp's replay; False gives Warp's (for comparisons).
+        # The 4D stages have adjoints of their own (kernels/*_adjoint.py), 2-3x faster than Warp's
+        # replay of their loops; False gives Warp's (for comparisons).
         self.hand_written_adjoints = hand_written_adjoints
         self.timings_s: dict[str, float] = {}
         self.workers = self._choose_workers(workers)
         self._shared = SharedArrays() if self.workers > 1 else None
         self._splitter: RowSplitter | None = None
+        self._finalizer: weakref.finalize | None = None
         self._build_inputs()
 
     def _choose_workers(self, workers: int | None) -> int:
@@ -123,10 +125,26 @@ class AtmospherePrecomputation:
                 workers = int(configured)
             else:
                 large = self.sizes.scattering_texels >= 200_000
-                workers = 2 if large and (os.cpu_count() or 1) >= 2 else 1
+                workers = 2 if large and (os.cpu_count() or 1) >= 2 and self._shared_memory_suffices() else 1
         if workers not in (1, 2):
             raise OptionError(f"workers = {workers!r}: valid values are 1 and 2")
         return workers
+
+    def _shared_memory_suffices(self) -> bool:
+        """Whether /dev/shm can hold every table (and gradient) of this run, with room to spare.
+
+        Containers often mount a small /dev/shm (Docker: 64 MB), where running out would kill
+        the process with SIGBUS instead of raising; one process then does the work.
+        """
+        try:
+            stats = os.statvfs("/dev/shm")
+        except OSError:
+            return False
+        groups = math.ceil(self.parameters.n_wavelengths / 3)
+        tables_per_group = 2 + 3 * max(self.orders - 1, 0) + 2  # single R, M; per order J, L_n, sum; scratch
+        texel_bytes = self.sizes.scattering_texels * 3 * 4
+        needed = groups * tables_per_group * texel_bytes * (2 if self.requires_grad else 1)
+        return stats.f_bavail * stats.f_frsize >= 1.5 * needed
 
     # ------------------------------------------------------------------ inputs
     def _array(self, data, dtype, grad: bool | None = None) -> wp.array:
@@ -279,6 +297,8 @@ class AtmospherePrecomputation:
         if self._shared is not None:
             start = time.perf_counter()
             self._splitter = RowSplitter(self._shared)
+            # Dropped without close(): the worker and the shared memory go with the object.
+            self._finalizer = weakref.finalize(self, _stop_worker, self._splitter, self._shared)
             self.progress(f"worker process started ({time.perf_counter() - start:.2f} s): 2 cores")
         try:
             if self.tape is not None:
@@ -295,12 +315,12 @@ class AtmospherePrecomputation:
 
     def close(self) -> None:
         """Stop the worker process and unlink the shared memory (the arrays stay readable)."""
-        if self._splitter is not None:
-            self._splitter.close()
-            self._splitter = None
-        if self._shared is not None:
-            self._shared.release()
-            self._shared = None  # later arrays (lookups) are ordinary ones
+        if self._finalizer is not None:
+            self._finalizer.detach()
+            self._finalizer = None
+        _stop_worker(self._splitter, self._shared)
+        self._splitter = None
+        self._shared = None  # later arrays (lookups) are ordinary ones
 
     def __enter__(self) -> "AtmospherePrecomputation":
         return self
@@ -644,6 +664,13 @@ class AtmospherePrecomputation:
         for key, entry in SCALAR_ENTRY_OF_KEY.items():
             result[key] = float(scalar_grad[entry])
         return result
+
+
+def _stop_worker(splitter: RowSplitter | None, shared: SharedArrays | None) -> None:
+    if splitter is not None:
+        splitter.close()
+    if shared is not None:
+        shared.release()
 
 
 def precompute_tables(

@@ -232,7 +232,7 @@ def plausibility(report: dict[str, Any], parameters: AtmosphereParameters, free=
             continue
         low, high, why = EARTH_PLAUSIBLE_RANGES[name]
         numbers = [float(v) for v in np.atleast_1d(value) if v is not None]
-        inside = all(low <= v <= high for v in numbers)
+        inside = bool(numbers) and all(low <= v <= high for v in numbers)  # NaN is never inside
         out[name] = {"value": value, "earth_range": [low, high], "range_source": why, "plausible": bool(inside)}
     return out
 
@@ -242,7 +242,7 @@ def implausible_summary(report: dict[str, Any]) -> str:
     parts = []
     for name, entry in report.get("plausibility", {}).items():
         if not entry["plausible"]:
-            values = ", ".join(f"{float(v):.4g}" for v in np.atleast_1d(entry["value"]))
+            values = ", ".join("n/a" if v is None else f"{float(v):.4g}" for v in np.atleast_1d(entry["value"]))
             parts.append(f"{name} {values} (Earth: {entry['earth_range'][0]:g}-{entry['earth_range'][1]:g})")
     return "; ".join(parts)
 
@@ -448,7 +448,8 @@ def _photo_panels(figure, grid, row: int, result, samples, view: PhotoView, obse
         # The fitted sky at every displayed sky pixel, compared with the photo pixel by pixel.
         sky_rows, sky_cols = np.nonzero(small_mask)
         model = np.full(shape + (3,), np.nan)
-        model[sky_rows, sky_cols] = model_sky_colours(result, view, sky_cols * step + 0.5 * step, sky_rows * step + 0.5 * step)
+        # At the centres of the photo pixels shown (image[::step, ::step]), so both compare the same direction.
+        model[sky_rows, sky_cols] = model_sky_colours(result, view, sky_cols * step + 0.5, sky_rows * step + 0.5)
         model_panel = _display(model, exposure)
         model_title = "fitted sky (from the fitted tables)"
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -441,6 +441,9 @@ def test_plausibility_flags_what_no_clear_earth_sky_shows():
     assert not verdicts["rayleigh_scale_height_m"]["plausible"] and not verdicts["mie_phase_g"]["plausible"]
     line = implausible_summary({"plausibility": verdicts})
     assert "rayleigh_scale_height_m 1.377e+04 (Earth: 7000-9000)" in line and "mie_phase_g 0.53" in line
+    # A value that is not a number (no extinction: no single-scattering albedo) is never plausible, and is said so.
+    unknown = {"mie_single_scattering_albedo": {"value": [None, 0.9, None], "earth_range": [0.75, 1.0], "plausible": False}}
+    assert implausible_summary({"plausibility": unknown}) == "mie_single_scattering_albedo n/a, 0.9, n/a (Earth: 0.75-1)"
 
 
 def test_physical_summary_of_a_spectral_aerosol():

@@ -1,6 +1,10 @@
 """The two-process precompute gives exactly the single-process tables, and the same gradients."""
 
+import gc
+
 import numpy as np
+import pytest
+import warp as wp
 
 from atmos_warp.parameters import earth
 from atmos_warp.precompute import AtmospherePrecomputation
@@ -42,3 +46,33 @@ def test_two_processes_give_the_same_gradients():
         double = taped_gradients(2, hand_written)
         for key, value in single.items():
             np.testing.assert_allclose(double[key], value, rtol=2e-4, atol=1e-30, err_msg=f"{key} (hand-written {hand_written})")
+
+
+def test_a_dropped_differentiable_precompute_stops_its_worker():
+    run = AtmospherePrecomputation(earth(), "tiny", 2, requires_grad=True, workers=2).run()
+    process = run._splitter._process
+    assert process.poll() is None  # kept for the backward passes
+    del run
+    gc.collect()
+    assert process.wait(timeout=10) is not None
+
+
+def test_an_interrupted_backward_refuses_to_go_on(monkeypatch):
+    """Ctrl-C during a split launch leaves the worker's reply unread: later launches must not mix results."""
+    parameters = earth()
+    with AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True, workers=2) as run:
+        run.run()
+        radiance, _ = run.sky_radiance([parameters.bottom_radius_m], [0.5], [0.3], [0.2])
+        launch = wp.launch
+
+        def interrupted(kernel, *args, **kwargs):
+            if kernel.key.endswith("_table_adjoint"):  # the main half of a split, hand-written adjoint
+                raise KeyboardInterrupt
+            return launch(kernel, *args, **kwargs)
+
+        monkeypatch.setattr(wp, "launch", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            run.gradients([(radiance, np.ones((1, 3)))])
+        monkeypatch.setattr(wp, "launch", launch)
+        with pytest.raises(RuntimeError, match="stopped by an earlier interruption"):
+            run.gradients([(radiance, np.ones((1, 3)))])
