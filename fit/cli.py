@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+
+from .plausibility import PRIORS
 from pathlib import Path
 
 from atmos_warp.errors import OptionError
@@ -128,7 +130,10 @@ def command_fit(args: argparse.Namespace) -> None:
     from .solve import evaluate_loss_and_gradient, fit_atmosphere
 
     if args.evaluate:
-        loss, gradient = evaluate_loss_and_gradient(samples, initial, free, relative, sizes=args.table_size, orders=args.orders)
+        loss, gradient = evaluate_loss_and_gradient(
+            samples, initial, free, relative, sizes=args.table_size, orders=args.orders,
+            white_balance=args.white_balance, prior=args.prior,
+        )
         print(json.dumps({"loss": loss, "gradient": gradient}, indent=2))
         return
     from .report import write_fit_outputs
@@ -147,6 +152,7 @@ def command_fit(args: argparse.Namespace) -> None:
         max_steps=args.max_steps,
         progress=progress,
         white_balance=args.white_balance,
+        prior=args.prior,
     )
     written = write_fit_outputs(args.output, result, samples, photo=photos or None)
     print(
@@ -157,7 +163,7 @@ def command_fit(args: argparse.Namespace) -> None:
     paths = written.values() if isinstance(written, dict) else written
     for path in paths:
         print(f"  wrote {path}", file=sys.stderr)
-    from .report import implausible_summary
+    from .plausibility import implausible_summary
 
     implausible = implausible_summary(json.loads(written["report"].read_text()))
     if implausible:
@@ -175,6 +181,11 @@ def add_subcommands(commands) -> None:
     p.add_argument("--free", default=DEFAULT_FREE, help=f"parameters to fit, by JSON key (default {DEFAULT_FREE})")
     p.add_argument("--relative", action="store_true", help="the colours have an unknown scale (photos: always)")
     p.add_argument("--white-balance", action="store_true", help="also fit a gain per colour channel (photos)")
+    p.add_argument(
+        "--prior", choices=PRIORS, default="none",
+        help="'earth': keep the free scale heights, g and albedo inside the ranges clear Earth skies show "
+        "(no pull inside them; see fit/plausibility.py). Default none",
+    )
     p.add_argument("--photo", action="append", type=Path, help="a photo (EXR linear, PNG/JPEG sRGB); repeat for several")
     p.add_argument("--camera", choices=("equirect", "fisheye-equidistant", "fisheye-equisolid", "pinhole"))
     p.add_argument("--fov", type=float, help="field of view in degrees (pinhole: horizontal; fisheye: across the image)")

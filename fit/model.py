@@ -98,6 +98,7 @@ from atmos_warp.parameters import (  # noqa: E402
 )
 from atmos_warp.precompute import AtmospherePrecomputation  # noqa: E402
 from atmos_warp.spectrum import conversion_method, spectral_radiance_to_linear_srgb_matrix  # noqa: E402
+from fit.plausibility import PRIORS, prior_penalty  # noqa: E402
 
 
 class FitError(AtmosWarpError):
@@ -768,6 +769,7 @@ class SkyModel:
         robust_scale: float | None = DEFAULT_ROBUST_SCALE,
         model_wavelengths_nm: Sequence[float] | None = None,
         observations: Observations | None = None,
+        prior: str | None = None,
     ) -> None:
         self.observations = observations or prepare_observations(samples)
         obs = self.observations
@@ -778,6 +780,10 @@ class SkyModel:
         if robust_scale is not None and not (math.isfinite(robust_scale) and robust_scale > 0):
             raise OptionError(f"robust_scale = {robust_scale!r} must be a positive number (or None for least squares)")
         self.robust_scale = robust_scale
+        prior = "none" if prior is None else prior
+        if prior not in PRIORS:
+            raise OptionError(f"prior {prior!r} is not known; valid values are {', '.join(PRIORS)}")
+        self.prior = prior
         self.sizes = sizes
         self.orders = orders
         self.precision = precision
@@ -825,6 +831,7 @@ class SkyModel:
             robust_scale=self.robust_scale,
             model_wavelengths_nm=self.initial.wavelengths_nm if self.observations.is_rgb else None,
             observations=self.observations,
+            prior=self.prior,
         )
 
     # ------------------------------------------------------------------ the layers
@@ -884,9 +891,16 @@ class SkyModel:
     def loss_of_radiance(self, radiance) -> jax.Array:
         return self.loss_of_residuals(self.residuals_of_radiance(radiance)[0])
 
+    def prior_of_values(self, values: Mapping[str, Any]) -> jax.Array:
+        """The prior's penalty on the free keys' values (0 without a prior; fit/plausibility.py)."""
+        if self.prior == "none":
+            return jnp.zeros(())
+        free_keys = {parameter.key for parameter in self.free}
+        return prior_penalty({key: value for key, value in values.items() if key in free_keys})
+
     def loss_of_values(self, values: Mapping[str, Any]) -> jax.Array:
         """The loss as a function of the touched keys' physical values (for `evaluate_loss_and_gradient`)."""
-        return self.loss_of_radiance(self.radiance_of_values(values))
+        return self.loss_of_radiance(self.radiance_of_values(values)) + self.prior_of_values(values)
 
     def residuals(self, theta) -> jax.Array:
         return self.residuals_of_radiance(self.radiance_of_values(self.values(theta)))[0]
@@ -903,7 +917,7 @@ class SkyModel:
         values = self.values(jnp.asarray(theta))
         radiance = jnp.asarray(self.warp.forward_numpy(*[np.asarray(values[key]) for key in self.transform.touched_keys]))
         residuals, log_scale = self.residuals_of_radiance(radiance)
-        loss = float(self.loss_of_residuals(residuals))
+        loss = float(self.loss_of_residuals(residuals) + self.prior_of_values(values))
         residuals = np.asarray(residuals)
         colours = np.asarray(self.colours_of_radiance(radiance))
         scale = np.exp(np.asarray(log_scale))

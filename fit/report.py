@@ -13,7 +13,7 @@
   and the Angstrom exponent of the aerosol extinction (least-squares slope of -ln(beta_M)
   against ln(lambda); only meaningful when a per-wavelength Mie key was free); and
   ``plausibility``: each fitted or derived quantity beside the range clear Earth skies show
-  (`EARTH_PLAUSIBLE_RANGES`), with a verdict;
+  (`fit.plausibility.EARTH_PLAUSIBLE_RANGES`), with a verdict;
 * ``FITTED.convergence.png``: the loss after every solver step, log scale, one colour per stage;
 * ``FITTED.residual.png``: observed and fitted values and their relative difference against
   view zenith and against azimuth from the sun (initial model in grey); for each photograph a
@@ -42,6 +42,7 @@ import numpy as np  # noqa: E402
 from atmos_warp.atomic_io import atomic_output, write_text_atomic  # noqa: E402
 from atmos_warp.parameters import AtmosphereParameters  # noqa: E402
 from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS, srgb_encode  # noqa: E402
+from fit.plausibility import plausibility  # noqa: E402
 
 #: Stage name -> colour in the convergence plot.
 STAGE_COLOURS = {"coarse": "tab:orange", "corrected": "tab:green", "final": "tab:blue"}
@@ -116,6 +117,7 @@ def fit_report(result, samples) -> dict[str, Any]:
         "loss_initial": result.loss_initial,
         "loss_final": result.loss_final,
         "loss_definition": result.loss_definition,
+        "prior": getattr(result, "prior", "none"),
         "rel_rms_initial": result.rel_rms_initial,
         "rel_rms_final": result.rel_rms_final,
         "steps": result.steps,
@@ -195,56 +197,6 @@ def physical_summary(parameters: AtmosphereParameters, free=()) -> dict[str, Any
         summary["angstrom_exponent"] = None
         summary["angstrom_note"] = "needs at least two wavelengths"
     return summary
-
-
-#: What clear skies on Earth show (key or derived quantity -> (low, high, why)). A fit outside
-#: these is not wrong as a fit, but its numbers do not describe a real atmosphere: the samples
-#: did not constrain them, or something else (tone mapping, vignetting, clouds) shaped the sky.
-EARTH_PLAUSIBLE_RANGES: dict[str, tuple[float, float, str]] = {
-    "rayleigh_scale_height_m": (7000.0, 9000.0, "molecular scale height RT/Mg at 220-300 K"),
-    "mie_scale_height_m": (300.0, 5000.0, "boundary-layer to lofted aerosol"),
-    "mie_phase_g": (0.55, 0.9, "asymmetry of tropospheric aerosols"),
-    "ground_albedo": (0.02, 0.9, "water 0.06 to fresh snow 0.9"),
-    "aerosol_optical_depth_550nm": (0.01, 1.5, "the cleanest remote skies to very hazy (Bruneton's demo Earth: 0.005)"),
-    "mie_single_scattering_albedo": (0.75, 1.0, "soot-rich to purely scattering aerosol"),
-    "angstrom_exponent": (-0.5, 2.7, "coarse dust to fine smoke"),
-    "rayleigh_optical_depth_550nm": (0.06, 0.11, "sea level to about 3 km (pressure)"),
-}
-
-
-def plausibility(report: dict[str, Any], parameters: AtmosphereParameters, free=()) -> dict[str, Any]:
-    """Each fitted (or derived) quantity beside the range clear Earth skies show, with a verdict."""
-    values: dict[str, Any] = {}
-    names = {name.split("[", 1)[0] for name in free}
-    for key in ("rayleigh_scale_height_m", "mie_scale_height_m", "mie_phase_g", "ground_albedo"):
-        if key in names:
-            values[key] = getattr(parameters, key)
-    if names & {"mie_scattering_per_m", "mie_extinction_per_m", "mie_scale_height_m"}:
-        values["aerosol_optical_depth_550nm"] = report.get("aerosol_optical_depth_550nm")
-        values["mie_single_scattering_albedo"] = report.get("mie_single_scattering_albedo")
-    if names & {"rayleigh_scattering_per_m", "rayleigh_scale_height_m"}:
-        values["rayleigh_optical_depth_550nm"] = report.get("rayleigh_optical_depth_550nm")
-    if "angstrom_note" in report and str(report["angstrom_note"]).startswith("fitted"):
-        values["angstrom_exponent"] = report.get("angstrom_exponent")
-    out = {}
-    for name, value in values.items():
-        if value is None:
-            continue
-        low, high, why = EARTH_PLAUSIBLE_RANGES[name]
-        numbers = [float(v) for v in np.atleast_1d(value) if v is not None]
-        inside = bool(numbers) and all(low <= v <= high for v in numbers)  # NaN is never inside
-        out[name] = {"value": value, "earth_range": [low, high], "range_source": why, "plausible": bool(inside)}
-    return out
-
-
-def implausible_summary(report: dict[str, Any]) -> str:
-    """One line naming the fitted quantities outside Earth's ranges ('' if none)."""
-    parts = []
-    for name, entry in report.get("plausibility", {}).items():
-        if not entry["plausible"]:
-            values = ", ".join("n/a" if v is None else f"{float(v):.4g}" for v in np.atleast_1d(entry["value"]))
-            parts.append(f"{name} {values} (Earth: {entry['earth_range'][0]:g}-{entry['earth_range'][1]:g})")
-    return "; ".join(parts)
 
 
 def _json_safe(value):

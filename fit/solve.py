@@ -79,6 +79,7 @@ import optimistix as optx
 from atmos_warp.errors import OptionError
 from atmos_warp.parameters import PER_WAVELENGTH_KEYS, AtmosphereParameters
 
+from .plausibility import PRIOR_COST
 from .model import (
     DEFAULT_FREE,
     DEFAULT_ROBUST_SCALE,
@@ -164,6 +165,7 @@ class FitResult:
     residual_sigma: float = float("nan")
     timings_s: dict[str, float] = dataclasses.field(default_factory=dict)
     evaluations: dict[str, int] = dataclasses.field(default_factory=dict)
+    prior: str = "none"
 
 
 @dataclasses.dataclass
@@ -595,6 +597,7 @@ def fit_atmosphere(
     std_error_tables: str = "coarse",
     chi2_tolerance: float = DEFAULT_CHI2_TOLERANCE,
     threads: int | None = None,
+    prior: str | None = None,
 ) -> FitResult:
     """Fit the free parameters of `initial` to `samples` (module text); never raises for a fit that fails.
 
@@ -609,7 +612,10 @@ def fit_atmosphere(
     * `progress(step, loss, seconds since the start)`: after every solver step of every stage
       (coarse steps report the corrected coarse loss, final steps the loss on `sizes`);
     * `std_error`, `std_error_tables` ('coarse' or 'final'): the standard errors (module text);
-      `threads`: cores for the backward passes (default: all this process may use).
+      `threads`: cores for the backward passes (default: all this process may use);
+    * `prior`: None / 'none', or 'earth': a penalty, zero inside the ranges clear Earth skies
+      show and growing outside them, on the free scale heights, g and albedo
+      (fit/plausibility.py). The standard errors are those of the data alone.
 
     A fit that does not converge, or meets a NaN, returns `converged=False` with the reason in
     `message` and the last good parameters; bad inputs (no usable samples, non-finite values, a
@@ -633,7 +639,7 @@ def fit_atmosphere(
     model = SkyModel(
         None, initial, parsed, relative, white_balance=white_balance, sizes=sizes, orders=orders,
         precision=precision, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
-        observations=observations,
+        observations=observations, prior=prior,
     )
     use_coarse = coarse_sizes is not None and _size_name(coarse_sizes) != _size_name(sizes)
     coarse = model.at_sizes(coarse_sizes) if use_coarse else None
@@ -684,8 +690,9 @@ def fit_atmosphere(
         best_loss = initial_summary.loss
 
         def corrected_loss(theta, log_ratio):
-            radiance = coarse.radiance_of_values(coarse.values(theta)) * jnp.exp(log_ratio)
-            return coarse.loss_of_radiance(radiance)
+            values = coarse.values(theta)
+            radiance = coarse.radiance_of_values(values) * jnp.exp(log_ratio)
+            return coarse.loss_of_radiance(radiance) + coarse.prior_of_values(values)
 
         corrected_stage = _BFGSStage(
             corrected_loss, max(rtol, COARSE_TOLERANCE), max(atol, COARSE_TOLERANCE),
@@ -723,9 +730,12 @@ def fit_atmosphere(
     # (Preconditioning with BFGS's Hessian from the rounds instead was tried: no fewer steps.)
     certificate = hessian = 2.0 * curvature_information / model.loss_normalisation
     tic = time.perf_counter()
+    # With a prior, the Gauss-Newton matrix of the data lacks the prior's curvature where the
+    # prior holds a parameter at its range (measured: it then predicts a drop the line search
+    # cannot find); BFGS's running estimate of the loss's Hessian contains it.
     final_stage = _BFGSStage(lambda theta, extra: model.loss(theta), rtol, atol, f"final ({_size_name(sizes)})",
                              STATIONARY_RTOL, _explainer(model), residual_count, chi2_tolerance, MAX_CONSECUTIVE_REJECTIONS,
-                             certify_with_preconditioner=True, pinned=model.transform.pinned_at_bounds)
+                             certify_with_preconditioner=model.prior == "none", pinned=model.transform.pinned_at_bounds)
     final = final_stage.run(theta_start, None, hessian, max_steps, reporter("final"), certificate)
     timings["final_stage_s"] = time.perf_counter() - tic
     messages.append(final.message)
@@ -807,6 +817,7 @@ def fit_atmosphere(
         residual_sigma=sigma,
         timings_s=timings,
         evaluations=evaluations,
+        prior=model.prior,
     )
 
 
@@ -824,17 +835,22 @@ def loss_definition(model: SkyModel) -> str:
     exposure = ""
     if model.relative:
         exposure = "; s_g = exp(-weighted mean of the group's log ratios" + (", per channel" if model.white_balance else "") + ")"
-    return f"weighted mean over samples and channels of {rho}; {residual}{exposure}"
+    prior = ""
+    if model.prior != "none":
+        prior = (f"; plus the '{model.prior}' prior: {PRIOR_COST:g} x (distance outside the Earth range / scale)^2 per free "
+                 "scale height, g and albedo value (fit/plausibility.py)")
+    return f"weighted mean over samples and channels of {rho}; {residual}{exposure}{prior}"
 
 
 # ----------------------------------------------------------------------------------------------
 # Evaluating without fitting
 
 
-def _model_for_evaluation(samples, parameters, free, relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm) -> SkyModel:
+def _model_for_evaluation(samples, parameters, free, relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm, prior=None) -> SkyModel:
     return SkyModel(
         samples, parameters, parse_free_parameters(free), relative, white_balance=white_balance, sizes=sizes,
         orders=orders, precision=precision, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
+        prior=prior,
     )
 
 
@@ -850,6 +866,7 @@ def evaluate_loss_and_gradient(
     white_balance: bool = False,
     robust_scale: float | None = DEFAULT_ROBUST_SCALE,
     model_wavelengths_nm: Sequence[float] | None = None,
+    prior: str | None = None,
 ) -> tuple[float, dict[str, float | list[float]]]:
     """The loss at `params` and its derivative with respect to each free parameter, in the key's own units.
 
@@ -861,7 +878,7 @@ def evaluate_loss_and_gradient(
     fit's transforms. Everything is plain floats and lists, ready for `json.dumps`. The
     parameters are first taken to the model's wavelengths (the samples' for spectral samples).
     """
-    model = _model_for_evaluation(samples, params, free, relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm)
+    model = _model_for_evaluation(samples, params, free, relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm, prior)
     base = model.initial
     values = {key: jnp.asarray(base.array(key) if key in PER_WAVELENGTH_KEYS else float(getattr(base, key))) for key in model.transform.touched_keys}
     loss, gradients = jax.value_and_grad(model.loss_of_values)(values)

@@ -423,7 +423,7 @@ def test_the_fitted_sky_of_a_photo_residual_is_the_renderers_picture_of_the_fit(
 
 
 def test_plausibility_flags_what_no_clear_earth_sky_shows():
-    from fit.report import implausible_summary, plausibility
+    from fit.plausibility import implausible_summary, plausibility
 
     free = ("rayleigh_scale_height_m", "mie_phase_g", "mie_scattering_per_m")
     e = earth()
@@ -444,6 +444,35 @@ def test_plausibility_flags_what_no_clear_earth_sky_shows():
     # A value that is not a number (no extinction: no single-scattering albedo) is never plausible, and is said so.
     unknown = {"mie_single_scattering_albedo": {"value": [None, 0.9, None], "earth_range": [0.75, 1.0], "plausible": False}}
     assert implausible_summary({"plausibility": unknown}) == "mie_single_scattering_albedo n/a, 0.9, n/a (Earth: 0.75-1)"
+
+
+def test_the_earth_prior_is_flat_inside_the_ranges_and_quadratic_outside():
+    from fit.plausibility import PRIOR_COST, prior_penalty
+
+    inside = {"rayleigh_scale_height_m": jnp.asarray(8000.0), "mie_phase_g": jnp.asarray(0.7), "ground_albedo": jnp.asarray([0.1, 0.3, 0.5])}
+    assert float(prior_penalty(inside)) == 0.0
+    assert all(float(np.max(np.abs(g))) == 0.0 for g in jax.grad(lambda v: prior_penalty(v))(inside).values())
+    outside = {"rayleigh_scale_height_m": jnp.asarray(12000.0), "mie_phase_g": jnp.asarray(0.5), "ground_albedo": jnp.asarray([1e-3, 0.3, 0.5])}
+    expected = PRIOR_COST * ((math.log(12000 / 9000) / 0.1) ** 2 + (0.05 / 0.05) ** 2 + (math.log(0.02 / 1e-3) / 0.1) ** 2)
+    assert float(prior_penalty(outside)) == pytest.approx(expected, rel=1e-12)
+    gradient = jax.grad(lambda v: prior_penalty(v))(outside)
+    assert float(gradient["rayleigh_scale_height_m"]) > 0 and float(gradient["mie_phase_g"]) < 0  # back towards the range
+    assert float(prior_penalty({"mie_scale_height_m": jnp.asarray(1200.0), "ozone_width_m": jnp.asarray(1.0)})) == 0.0
+
+
+def test_the_evaluated_loss_and_gradient_include_the_prior():
+    samples = rendered_samples(earth(), sky_geometry((50,), [10, 40, 70], [0, 90, 180]), "tiny")
+    start = earth().replace(rayleigh_scale_height_m=12000.0)
+    free = ("rayleigh_scale_height_m", "mie_phase_g")
+    plain_loss, plain_gradient = evaluate_loss_and_gradient(samples, start, free, False, sizes="tiny")
+    prior_loss, prior_gradient = evaluate_loss_and_gradient(samples, start, free, False, sizes="tiny", prior="earth")
+    distance = math.log(12000.0 / 9000.0) / 0.1
+    assert prior_loss - plain_loss == pytest.approx(0.01 * distance**2, rel=1e-6)
+    d_prior_d_height = 0.01 * 2 * distance / 0.1 / 12000.0
+    assert prior_gradient["rayleigh_scale_height_m"] - plain_gradient["rayleigh_scale_height_m"] == pytest.approx(d_prior_d_height, rel=1e-6)
+    assert prior_gradient["mie_phase_g"] == pytest.approx(plain_gradient["mie_phase_g"], rel=1e-9)  # g 0.8 is inside
+    with pytest.raises(OptionError, match="prior 'mars' is not known"):
+        evaluate_loss_and_gradient(samples, start, free, False, sizes="tiny", prior="mars")
 
 
 def test_physical_summary_of_a_spectral_aerosol():
