@@ -521,6 +521,12 @@ def _standard_errors(model: SkyModel, theta: np.ndarray, jacobian_model: SkyMode
     else:
         matrix, probes, seconds = projected_information(model, theta, jacobian_model, threads, curvature=True)
     information = matrix * count / obs.weights.sum()
+    prior_note = ""
+    if model.prior != "none":
+        # count x loss = sum w_n r^2 + count x prior: the prior's curvature joins the information.
+        prior_hessian = np.asarray(jax.hessian(lambda t: model.prior_of_values(model.values(t)))(jnp.asarray(theta)))
+        information = information + 0.5 * count * prior_hessian
+        prior_note = f"; with the curvature of the '{model.prior}' prior where it is active"
     if not np.all(np.isfinite(information)) or np.linalg.eigvalsh(information).max() <= 0:
         return {name: None for name in names}, math.sqrt(sigma2), seconds, "not computed: the Jacobian is zero or not finite"
     # Invert after Jacobi scaling: a logistic parameter near 0 or 1 (an albedo fitted to ~0)
@@ -562,7 +568,7 @@ def _standard_errors(model: SkyModel, theta: np.ndarray, jacobian_model: SkyMode
         f"Gauss-Newton: sigma^2 (J^T W Psi J)^-1 (Psi = rho''(r)/2 robust weights), J^T W Psi J projected on {probes} smooth sensitivity patterns (one backward "
         f"pass each: J^T W^1/2 Q Q^T W^1/2 J, a lower bound of the information, so errors are conservative; within 6 % "
         f"of the exact per-residual errors in tests/test_fit.py's recovery set), from {tables}, {where}; "
-        f"sigma = {math.sqrt(sigma2):.4g} (log-ratio residuals, {dof} degrees of freedom); delta method to each key's units{note}"
+        f"sigma = {math.sqrt(sigma2):.4g} (log-ratio residuals, {dof} degrees of freedom); delta method to each key's units{prior_note}{note}"
     )
     return errors, math.sqrt(sigma2), seconds, method
 
@@ -615,7 +621,7 @@ def fit_atmosphere(
       `threads`: cores for the backward passes (default: all this process may use);
     * `prior`: None / 'none', or 'earth': a penalty, zero inside the ranges clear Earth skies
       show and growing outside them, on the free scale heights, g and albedo
-      (fit/plausibility.py). The standard errors are those of the data alone.
+      (fit/plausibility.py); the standard errors include its curvature where it is active.
 
     A fit that does not converge, or meets a NaN, returns `converged=False` with the reason in
     `message` and the last good parameters; bad inputs (no usable samples, non-finite values, a

@@ -475,6 +475,24 @@ def test_the_evaluated_loss_and_gradient_include_the_prior():
         evaluate_loss_and_gradient(samples, start, free, False, sizes="tiny", prior="mars")
 
 
+def test_an_active_prior_narrows_the_standard_errors_an_inactive_one_leaves_them():
+    from fit.solve import _standard_errors, projected_information
+
+    samples = rendered_samples(earth(), sky_geometry((40, 70), [10, 30, 50, 70, 85], [0, 60, 120, 180]), "tiny", noise=0.01)
+    free = parse_free_parameters(("rayleigh_scale_height_m", "mie_phase_g"))
+    errors = {}
+    for height in (8000.0, 12000.0):
+        start = earth().replace(rayleigh_scale_height_m=height)
+        data_only = SkyModel(samples, start, free, False, sizes="tiny")
+        matrix, probes, _ = projected_information(data_only, data_only.initial_theta(), None, 1, curvature=True)
+        for prior in ("none", "earth"):
+            model = SkyModel(samples, start, free, False, sizes="tiny", prior=prior)
+            errors[height, prior] = _standard_errors(model, model.initial_theta(), None, 1, (matrix, probes, "test"))[0]
+    inactive, plain = errors[8000.0, "earth"], errors[8000.0, "none"]
+    assert inactive["rayleigh_scale_height_m"] == pytest.approx(plain["rayleigh_scale_height_m"], rel=1e-9)
+    assert errors[12000.0, "earth"]["rayleigh_scale_height_m"] < errors[12000.0, "none"]["rayleigh_scale_height_m"]
+
+
 def test_physical_summary_of_a_spectral_aerosol():
     p = earth([440.0, 550.0, 680.0])
     alpha = 1.3
