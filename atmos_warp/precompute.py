@@ -271,25 +271,29 @@ class AtmospherePrecomputation:
         kernel_name: str,
         dim,
         inputs: list,
+        outputs: int,
         adjoint_name: str,
-        adjoint_inputs: list,
-        accumulated: int,
-        arrays: list,
+        adjoint_reads: list,
+        differentiated: list,
     ) -> None:
-        """A kernel whose adjoint on the tape is the hand-written one, `adjoint_name` in the
-        module `<module_name>_adjoint`.
+        """A row-split kernel (its last `outputs` inputs are its outputs) whose adjoint on the tape
+        is the hand-written `adjoint_name` of the module `<module_name>_adjoint`.
 
-        `adjoint_inputs` ends with the `accumulated` gradient arrays it adds into (after those it
-        reads); `arrays` are the arrays whose gradients it touches (Tape.zero() zeroes them).
+        That kernel takes `adjoint_reads`, then the outputs' gradients, then the gradients of
+        `differentiated`, which it adds into. Without a tape, or with hand_written_adjoints
+        off, this is `_launch_rows` (Warp's adjoint, if any).
         """
+        if self.tape is None or not self.hand_written_adjoints:
+            self._launch_rows(label, module_name, kernel_name, dim, inputs, outputs)
+            return
+        output_arrays = inputs[len(inputs) - outputs :]
+        adjoint_inputs = [*adjoint_reads, *(a.grad for a in output_arrays), *(a.grad for a in differentiated)]
+        accumulated = tuple(range(len(adjoint_inputs) - len(differentiated), len(adjoint_inputs)))
         self._launch_split(module_name, kernel_name, dim, inputs)
-        first = len(adjoint_inputs) - accumulated
         self._record_adjoint(
             label,
-            lambda: self._launch_split(
-                f"{module_name}_adjoint", adjoint_name, dim, adjoint_inputs, accumulated=tuple(range(first, len(adjoint_inputs)))
-            ),
-            arrays,
+            lambda: self._launch_split(f"{module_name}_adjoint", adjoint_name, dim, adjoint_inputs, accumulated=accumulated),
+            [*output_arrays, *differentiated],
         )
 
     def run(self) -> "AtmospherePrecomputation":
@@ -432,22 +436,16 @@ class AtmospherePrecomputation:
         """S_R and S_M (without phase functions) at every texel."""
         a = group.arrays
         inputs = [self.atmosphere, group.spectral, self.scalars, a["transmittance"], self.sizes.single_scattering_intervals]
-        outputs = [a["single_rayleigh"], a["single_mie"]]
-        shape = self.sizes.scattering_shape
-        if self.tape is None or not self.hand_written_adjoints:
-            self._launch_rows(label, "single_scattering", "compute_single_scattering_table", shape, [*inputs, *outputs], outputs=2)
-            return
-        differentiated = [group.spectral, self.scalars, a["transmittance"]]
         self._launch_rows_with_adjoint(
             label,
             "single_scattering",
             "compute_single_scattering_table",
-            shape,
-            [*inputs, *outputs],
+            self.sizes.scattering_shape,
+            [*inputs, a["single_rayleigh"], a["single_mie"]],
+            2,
             "single_scattering_table_adjoint",
-            [*inputs, *(array.grad for array in outputs), *(array.grad for array in differentiated)],
-            len(differentiated),
-            [*outputs, *differentiated],
+            inputs,
+            [group.spectral, self.scalars, a["transmittance"]],
         )
 
     def _launch_density(self, label: str, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
@@ -455,44 +453,33 @@ class AtmospherePrecomputation:
         a = group.arrays
         tables = [a["transmittance"], a["single_rayleigh"], a["single_mie"], previous_order, ground_irradiance]
         directions = [self.density_cos_thetas, self.density_sin_thetas, self.density_cos_phis, self.density_sin_phis]
-        inputs = [self.atmosphere, group.spectral, self.scalars, *tables, *directions, self.view_phases, order, density]
-        if self.tape is None or not self.hand_written_adjoints:
-            self._launch_rows(label, "multiple_scattering", "compute_scattering_density_table", density.shape, inputs, outputs=1)
-            return
-        differentiated = [group.spectral, self.scalars, *tables, self.view_phases]
+        inputs = [self.atmosphere, group.spectral, self.scalars, *tables, *directions, self.view_phases, order]
         self._launch_rows_with_adjoint(
             label,
             "multiple_scattering",
             "compute_scattering_density_table",
             density.shape,
-            inputs,
+            [*inputs, density],
+            1,
             "scattering_density_table_adjoint",
-            [*inputs[:-1], density.grad, *(array.grad for array in differentiated)],
-            len(differentiated),
-            [density, *differentiated],
+            inputs,
+            [group.spectral, self.scalars, *tables, self.view_phases],
         )
 
     def _launch_ray_integral(self, label: str, group: _ChannelGroup, density, scattering_before, delta_multiple, scattering_after) -> None:
         """L_n along every texel's ray from J_n; the combined table gets L_n / P_R."""
         transmittance = group.arrays["transmittance"]
-        intervals = self.sizes.multiple_scattering_intervals
-        inputs = [self.atmosphere, transmittance, density, intervals, scattering_before, delta_multiple, scattering_after]
-        if self.tape is None or not self.hand_written_adjoints:
-            self._launch_rows(label, "multiple_scattering", "compute_multiple_scattering_table", density.shape, inputs, outputs=2)
-            return
+        reads = [self.atmosphere, transmittance, density, self.sizes.multiple_scattering_intervals]
         self._launch_rows_with_adjoint(
             label,
             "multiple_scattering",
             "compute_multiple_scattering_table",
             density.shape,
-            inputs,
+            [*reads, scattering_before, delta_multiple, scattering_after],
+            2,
             "multiple_scattering_table_adjoint",
-            [
-                self.atmosphere, transmittance, density, intervals, delta_multiple.grad, scattering_after.grad,
-                transmittance.grad, density.grad, scattering_before.grad,
-            ],
-            3,
-            [transmittance, density, scattering_before, delta_multiple, scattering_after],
+            reads,
+            [transmittance, density, scattering_before],
         )
 
     # ------------------------------------------------------------------ results

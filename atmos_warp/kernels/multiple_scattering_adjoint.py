@@ -70,11 +70,6 @@ from .transmittance import (
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.func
-def _row(m: PhaseIntegrals, i: int) -> vec3r:
-    return vec3r(m[i, 0], m[i, 1], m[i, 2])
-
-
 # ----------------------------------------------------------------------------- ray integral
 @wp.func
 def multiple_scattering_integral_adjoint(
@@ -104,10 +99,8 @@ def multiple_scattering_integral_adjoint(
         adj_step = adj_total * (trapezoid_weight(i, intervals) * dx)
         scatter_scattering(adj_density, uvwz, wp.cw_mul(adj_step, transmittance_ratio(viewer, point, ground)))
         adjoints = transmittance_ratio_adjoint(viewer, point, ground, wp.cw_mul(adj_step, fetch_scattering(density, uvwz)))
-        adj_viewer += vec3r(adjoints[0, 0], adjoints[0, 1], adjoints[0, 2])
-        scatter_viewer_transmittance_to_top(
-            atmosphere, adj_transmittance, x_i[0], x_i[1], ground, vec3r(adjoints[1, 0], adjoints[1, 1], adjoints[1, 2])
-        )
+        adj_viewer += adjoints[0]
+        scatter_viewer_transmittance_to_top(atmosphere, adj_transmittance, x_i[0], x_i[1], ground, adjoints[1])
     scatter_viewer_transmittance_to_top(atmosphere, adj_transmittance, r, mu, ground, adj_viewer)
     return 0
 
@@ -300,8 +293,8 @@ def scattering_density_table_adjoint(
         adj_spectral, adj_scalars, adj_transmittance, adj_single_rayleigh, adj_single_mie, adj_multiple,
         adj_ground_irradiance, adj_phases,
     )
-    adj_rayleigh_beta = wp.cw_mul(adj, _row(integrals, 0)) * rayleigh_rho
-    adj_mie_beta = wp.cw_mul(adj, _row(integrals, 1)) * mie_rho
+    adj_rayleigh_beta = wp.cw_mul(adj, integrals[0]) * rayleigh_rho
+    adj_mie_beta = wp.cw_mul(adj, integrals[1]) * mie_rho
     wp.atomic_add(adj_spectral, RAYLEIGH_SCATTERING, adj_rayleigh_beta)
     wp.atomic_add(adj_spectral, MIE_SCATTERING, adj_mie_beta)
     # d rho / d H = rho h / H^2 for rho = exp(-h / H) (and rho = 0 below the ground).

@@ -82,10 +82,8 @@ def single_scattering_integrals_adjoint(
         adj_path = (adj_sum_rayleigh * rayleigh_rho + adj_sum_mie * mie_rho) * sun_scale
         scatter_transmittance_to_top_atmosphere_boundary(atmosphere, adj_transmittance, x_d[0], x_d[2], wp.cw_mul(adj_path, to_point))
         adjoints = transmittance_ratio_adjoint(viewer, point, ground, wp.cw_mul(adj_path, to_sun))
-        adj_viewer += vec3r(adjoints[0, 0], adjoints[0, 1], adjoints[0, 2])
-        scatter_viewer_transmittance_to_top(
-            atmosphere, adj_transmittance, x_d[0], x_d[1], ground, vec3r(adjoints[1, 0], adjoints[1, 1], adjoints[1, 2])
-        )
+        adj_viewer += adjoints[0]
+        scatter_viewer_transmittance_to_top(atmosphere, adj_transmittance, x_d[0], x_d[1], ground, adjoints[1])
     scatter_viewer_transmittance_to_top(atmosphere, adj_transmittance, r, mu, ground, adj_viewer)
     wp.atomic_add(adj_scalars, RAYLEIGH_SCALE_HEIGHT, adj_rayleigh_height)
     wp.atomic_add(adj_scalars, MIE_SCALE_HEIGHT, adj_mie_height)
@@ -124,8 +122,8 @@ def single_scattering_table_adjoint(
         wp.cw_mul(wp.cw_mul(adj_r, solar), rayleigh_beta), wp.cw_mul(wp.cw_mul(adj_m, solar), mie_beta),
         adj_scalars, adj_transmittance,
     )
-    rayleigh_sum = vec3r(sums[0, 0], sums[0, 1], sums[0, 2])
-    mie_sum = vec3r(sums[1, 0], sums[1, 1], sums[1, 2])
+    rayleigh_sum = sums[0]
+    mie_sum = sums[1]
     wp.atomic_add(
         adj_spectral,
         SOLAR_IRRADIANCE,

@@ -235,5 +235,5 @@ def scatter_transmittance_along_ray(
     viewer = viewer_transmittance_to_top(atmosphere, table, r, mu, ground)
     point = viewer_transmittance_to_top(atmosphere, table, r_d, mu_d, ground)
     adjoints = transmittance_ratio_adjoint(viewer, point, ground, adj_value)
-    scatter_viewer_transmittance_to_top(atmosphere, adj_table, r, mu, ground, vec3r(adjoints[0, 0], adjoints[0, 1], adjoints[0, 2]))
-    scatter_viewer_transmittance_to_top(atmosphere, adj_table, r_d, mu_d, ground, vec3r(adjoints[1, 0], adjoints[1, 1], adjoints[1, 2]))
+    scatter_viewer_transmittance_to_top(atmosphere, adj_table, r, mu, ground, adjoints[0])
+    scatter_viewer_transmittance_to_top(atmosphere, adj_table, r_d, mu_d, ground, adjoints[1])
