@@ -314,9 +314,11 @@ def plot_residuals(result, samples, photos: list[PhotoView] = ()):
     rms = ", ".join(f"{k} {100 * v:.1f}%" for k, v in result.rel_rms_final.items())
     figure.suptitle(f"relative RMS after the fit: {rms}", fontsize=10)
     groups = np.asarray(samples.group)
+    # One set of fitted tables serves every photo's fitted-sky panel.
+    lookup = fitted_sky_lookup(result) if samples.is_rgb and any(_draws_fitted_sky(view) for view in photos) else None
     for row, view in zip(range(2, len(heights), 2), photos):
         own = groups == view.photo.samples.group[0] if len(photos) > 1 else np.ones(len(groups), dtype=bool)
-        _photo_panels(figure, grid, row, result, samples, view, observed[own], fitted[own])
+        _photo_panels(figure, grid, row, result, samples, view, observed[own], fitted[own], lookup)
     figure.tight_layout()
     return figure
 
@@ -343,38 +345,46 @@ def _display(rgb: np.ndarray, exposure: float) -> np.ndarray:
     return np.clip(shown, 0.0, 1.0)
 
 
-def model_sky_colours(result, view: PhotoView, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+def fitted_sky_lookup(result):
+    """Lookups on tables of the fit's final size at the fitted parameters (for the residual images)."""
+    from atmos_warp.lookups import TableLookup
+    from atmos_warp.precompute import precompute_tables
+
+    return TableLookup(precompute_tables(result.parameters, result.sizes, result.orders))
+
+
+def model_sky_colours(result, view: PhotoView, cols: np.ndarray, rows: np.ndarray, lookup=None) -> np.ndarray:
     """The fitted model's colour (n, 3) at pixel centres (cols, rows) of a photo's camera.
 
-    From tables of the fit's final size at the fitted parameters, times the fit's exposure (and
-    white balance) of the photo's group: the quantity compared with the photo's pixels.
+    From `lookup` (default: `fitted_sky_lookup(result)`), times the fit's exposure (and white
+    balance) of the photo's group: the quantity compared with the photo's pixels.
     """
-    from atmos_warp.lookups import sky_coordinates
-    from atmos_warp.precompute import AtmospherePrecomputation
     from atmos_warp.spectrum import spectral_radiance_to_linear_srgb_matrix
     from fit.photo import zenith_azimuth_deg_of_directions
     from fit.samples import wrap_azimuth_deg
 
+    lookup = lookup if lookup is not None else fitted_sky_lookup(result)
     photo = view.photo
-    parameters = result.parameters
     directions, _ = view.camera.pixel_to_direction(cols, rows)
     zenith_deg, azimuth_deg = zenith_azimuth_deg_of_directions(directions)
-    coordinates = sky_coordinates(
-        parameters,
+    radiance, _ = lookup.sky_radiance(
         float(np.asarray(photo.samples.altitude_m)[0]),
         np.radians(zenith_deg),
         np.radians(photo.sun_zenith_deg),
         np.radians(wrap_azimuth_deg(azimuth_deg - photo.sun_azimuth_deg)),
     )
-    with AtmospherePrecomputation(parameters, result.sizes, result.orders, workers=1) as tables:
-        radiance = tables.run().to_channels(tables.sky_radiance(*coordinates)[0])
-    colours = radiance @ spectral_radiance_to_linear_srgb_matrix(parameters.wavelengths_nm).T
+    colours = radiance @ spectral_radiance_to_linear_srgb_matrix(result.parameters.wavelengths_nm).T
     group = int(photo.samples.group[0])
     exposure = result.exposure_final[result.group_ids.index(group)] if result.group_ids else result.exposure_final[0]
     return colours * np.asarray(exposure, dtype=np.float64)
 
 
-def _photo_panels(figure, grid, row: int, result, samples, view: PhotoView, observed, fitted) -> None:
+def _draws_fitted_sky(view: PhotoView) -> bool:
+    """With the photo and its camera, the panel shows the fitted sky at every sky pixel."""
+    return view.camera is not None and view.image is not None
+
+
+def _photo_panels(figure, grid, row: int, result, samples, view: PhotoView, observed, fitted, lookup) -> None:
     """Observed photo and fitted sky in grid row `row`, their relative difference in luminance below."""
     photo = view.photo
     mask = np.asarray(photo.sky_mask, dtype=bool)
@@ -396,12 +406,12 @@ def _photo_panels(figure, grid, row: int, result, samples, view: PhotoView, obse
     else:
         observed_panel = _display(_nearest_fill(shape, small_pixels, colours_observed, small_mask), exposure)
         observed_title = "observed (samples, nearest)"
-    if view.camera is not None and samples.is_rgb and image is not None:
+    if lookup is not None and _draws_fitted_sky(view):
         # The fitted sky at every displayed sky pixel, compared with the photo pixel by pixel.
         sky_rows, sky_cols = np.nonzero(small_mask)
         model = np.full(shape + (3,), np.nan)
         # At the centres of the photo pixels shown (image[::step, ::step]), so both compare the same direction.
-        model[sky_rows, sky_cols] = model_sky_colours(result, view, sky_cols * step + 0.5, sky_rows * step + 0.5)
+        model[sky_rows, sky_cols] = model_sky_colours(result, view, sky_cols * step + 0.5, sky_rows * step + 0.5, lookup)
         model_panel = _display(model, exposure)
         model_title = "fitted sky (from the fitted tables)"
         with np.errstate(divide="ignore", invalid="ignore"):
