@@ -8,11 +8,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-
-from .plausibility import PRIORS
 from pathlib import Path
 
 from atmos_warp.errors import OptionError
+
+from .plausibility import PRIORS
 
 DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
 

@@ -9,12 +9,12 @@ clouds) shaped the sky. Reports judge every fit against them (`plausibility`); a
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
-import jax.numpy as jnp
 import numpy as np
 
-from atmos_warp.parameters import AtmosphereParameters
+if TYPE_CHECKING:
+    from atmos_warp.parameters import AtmosphereParameters
 
 #: key or derived quantity -> (low, high, where the range comes from)
 EARTH_PLAUSIBLE_RANGES: dict[str, tuple[float, float, str]] = {
@@ -47,6 +47,8 @@ def prior_penalty(values: Mapping[str, Any]) -> Any:
     Flat inside, so it never biases a fit that the data keep inside the ranges; `values` holds
     the physical values of the touched keys (JAX arrays; per-wavelength keys count per value).
     """
+    import jax.numpy as jnp  # here: the CLI imports this module for its option list
+
     total = jnp.zeros(())
     for key, (kind, scale) in PRIOR_SCALES.items():
         if key not in values:
@@ -61,7 +63,7 @@ def prior_penalty(values: Mapping[str, Any]) -> Any:
     return total
 
 
-def plausibility(report: dict[str, Any], parameters: AtmosphereParameters, free=()) -> dict[str, Any]:
+def plausibility(report: dict[str, Any], parameters: "AtmosphereParameters", free=()) -> dict[str, Any]:
     """Each fitted (or derived) quantity beside the range clear Earth skies show, with a verdict."""
     values: dict[str, Any] = {}
     names = {name.split("[", 1)[0] for name in free}
