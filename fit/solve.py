@@ -911,9 +911,12 @@ def evaluate_loss(
     white_balance: bool = False,
     robust_scale: float | None = DEFAULT_ROBUST_SCALE,
     model_wavelengths_nm: Sequence[float] | None = None,
+    free: Iterable[str] = ("mie_phase_g",),
+    prior: str | None = None,
 ) -> float:
-    """The loss at `params` (one forward pass, no gradient): the quantity `evaluate_loss_and_gradient` differentiates."""
-    model = _model_for_evaluation(samples, params, ("mie_phase_g",), relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm)
+    """The loss at `params` (one forward pass, no gradient): the quantity `evaluate_loss_and_gradient`
+    differentiates. `free` matters only with a `prior`, which acts on the free keys."""
+    model = _model_for_evaluation(samples, params, free, relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm, prior)
     return model.summary(model.initial_theta()).loss
 
 

@@ -460,6 +460,20 @@ def test_the_earth_prior_is_flat_inside_the_ranges_and_quadratic_outside():
     assert float(prior_penalty({"mie_scale_height_m": jnp.asarray(1200.0), "ozone_width_m": jnp.asarray(1.0)})) == 0.0
 
 
+def test_evaluate_gradient_with_the_prior_matches_central_finite_differences():
+    """Every free key outside its Earth range, so the prior's gradient adds to the data's (float64)."""
+    samples = rendered_samples(recovery_truth(), sky_geometry((40, 75), [10, 40, 70, 85], [0, 90, 180]), "tiny", noise=0.02, seed=3)
+    start = earth().replace(rayleigh_scale_height_m=12000.0, mie_phase_g=0.5, ground_albedo=0.01)
+    free = ["rayleigh_scale_height_m", "mie_phase_g", "ground_albedo"]
+    options = dict(relative=True, sizes="tiny", precision="float64", prior="earth")
+    loss, gradient = evaluate_loss_and_gradient(samples, start, free, **options)
+    assert loss == pytest.approx(evaluate_loss(samples, start, free=free, **options), rel=1e-12)
+    for name, h in (("rayleigh_scale_height_m", 1.0), ("mie_phase_g", 1e-4), ("ground_albedo", 1e-4)):
+        numeric = (evaluate_loss(samples, _perturbed(start, name, h), free=free, **options)
+                   - evaluate_loss(samples, _perturbed(start, name, -h), free=free, **options)) / (2 * h)
+        assert gradient[name] == pytest.approx(numeric, rel=1e-4), name
+
+
 def test_the_evaluated_loss_and_gradient_include_the_prior():
     samples = rendered_samples(earth(), sky_geometry((50,), [10, 40, 70], [0, 90, 180]), "tiny")
     start = earth().replace(rayleigh_scale_height_m=12000.0)
