@@ -523,6 +523,16 @@ class AtmospherePrecomputation:
         )
         return radiance, transmittance
 
+    def multiple_scattering_radiance(self, r, mu, mu_s, nu) -> list[wp.array]:
+        """Sky radiance of the orders >= 2 only at query points (recorded on the tape if any), per group."""
+        (radiance,) = self._evaluate(
+            self.k.sky.evaluate_multiple_scattering,
+            lambda g: [self.atmosphere, g.arrays["scattering"], g.arrays["single_rayleigh"]],
+            self._queries(r, mu, mu_s, nu),
+            1,
+        )
+        return radiance
+
     @classmethod
     def from_tables(cls, tables: AtmosphereTables, precision: str = "float32") -> "AtmospherePrecomputation":
         """Lookups on tables computed earlier (or loaded from a file); no gradients."""

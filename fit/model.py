@@ -458,7 +458,11 @@ class WarpSkyRadiance:
         orders: int = 4,
         precision: str = "float32",
         cache_size: int = 3,
+        lookup: str = "sky",
     ) -> None:
+        if lookup not in ("sky", "multiple"):
+            raise ValueError(f"lookup {lookup!r}: 'sky' (all orders) or 'multiple' (orders >= 2)")
+        self.lookup = lookup
         self.base = base
         self.keys = tuple(keys)
         self.geometry = tuple(np.asarray(g, dtype=np.float64) for g in geometry)
@@ -513,7 +517,10 @@ class WarpSkyRadiance:
         precomputation = AtmospherePrecomputation(
             parameters, sizes=self.sizes, orders=self.orders, precision=self.precision, requires_grad=True, workers=1
         ).run()
-        arrays, _ = precomputation.sky_radiance(*self.geometry)
+        if self.lookup == "sky":
+            arrays, _ = precomputation.sky_radiance(*self.geometry)
+        else:
+            arrays = precomputation.multiple_scattering_radiance(*self.geometry)
         radiance = precomputation.to_channels(arrays)
         self.forward_seconds.append(time.perf_counter() - start)
         return _Evaluation(precomputation, arrays, radiance)

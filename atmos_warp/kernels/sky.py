@@ -65,6 +65,50 @@ def sky_radiance(
 
 
 @wp.func
+def multiple_scattering_radiance(
+    atmosphere: Atmosphere,
+    scattering_table: wp.array4d(dtype=vec3r),
+    single_rayleigh_table: wp.array4d(dtype=vec3r),
+    r: real,
+    mu: real,
+    mu_s: real,
+    nu: real,
+) -> vec3r:
+    """The orders >= 2 of `sky_radiance`: (S - S_R,single)(r, mu, mu_s, nu) P_R(nu).
+
+    The combined table S holds single Rayleigh plus multiple / P_R, and a lookup is linear in
+    the table, so the lookup of the difference is the multiple-scattering radiance alone (the
+    fit adds single scattering integrated exactly along each sample's ray, fit/direct_single_scattering.py).
+    """
+    if r > atmosphere.top_radius:
+        entry = viewer_at_atmosphere_entry(atmosphere, r, mu, mu_s, nu)
+        if entry[3] == real(0.0):
+            return vec3r(real(0.0), real(0.0), real(0.0))
+        r = entry[0]
+        mu = entry[1]
+        mu_s = entry[2]
+    ground = ray_intersects_ground(atmosphere, r, mu)
+    s = scattering(atmosphere, scattering_table, r, mu, mu_s, nu, ground)
+    s_single = scattering(atmosphere, single_rayleigh_table, r, mu, mu_s, nu, ground)
+    return (s - s_single) * rayleigh_phase(nu)
+
+
+@wp.kernel
+def evaluate_multiple_scattering(
+    atmosphere: Atmosphere,
+    scattering_table: wp.array4d(dtype=vec3r),
+    single_rayleigh_table: wp.array4d(dtype=vec3r),
+    r: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    mu_s: wp.array(dtype=real),
+    nu: wp.array(dtype=real),
+    radiance: wp.array(dtype=vec3r),
+):
+    i = wp.tid()
+    radiance[i] = multiple_scattering_radiance(atmosphere, scattering_table, single_rayleigh_table, r[i], mu[i], mu_s[i], nu[i])
+
+
+@wp.func
 def view_transmittance_to_top(
     atmosphere: Atmosphere, transmittance: wp.array2d(dtype=vec3r), r: real, mu: real
 ) -> vec3r:

@@ -1,0 +1,208 @@
+"""The model a fit decides on: exact single scattering plus corrected multiple scattering.
+
+Measured on a grid of 750 ground directions (Earth defaults and a hazy atmosphere, 4 orders),
+against Bruneton-size tables, the radiance of `small` tables is 1.5 % / 12.6 % off in the median
+(11 % / 78 % at worst): single scattering (the aureole, the horizon) is interpolated in 4D, and
+the higher orders are computed with coarse sphere and ray quadratures. Neither a cheaper table
+size (no size below Bruneton's meets 0.2 % median and 1 % p95 for both atmospheres) nor exact
+single scattering alone (the `small` higher orders stay 5-25 % off) is enough. So the model is
+
+    L(theta) = L_single(theta) + L_multiple,coarse(theta) * C,
+    C = L_multiple,reference(theta_k) / L_multiple,coarse(theta_k)      (per sample and channel),
+
+with L_single integrated directly along every sample ray (fit/direct_single_scattering.py, pure
+JAX: exact derivatives in both modes), L_multiple the orders >= 2 looked up in coarse tables
+(Warp, with the tape's adjoint), and C refreshed from reference-size tables (Bruneton's, by
+default: what users render with) at the points theta_k the solver reaches (fit/least_squares.py)
+until the parameters stop moving. At a refresh point the model is exactly single scattering
+plus the reference tables' higher orders; with the same 50 trapezoid intervals as Bruneton's
+single-scattering table, that agrees with the reference tables' own radiance to 0.02-0.03 %
+median, 0.14-0.16 % p95, 0.7-1.1 % max on that grid (`agreement_with_reference_tables`
+measures it at the fit's own samples for the report).
+
+The residuals of the samples are log ratios after the closed-form exposure (fit/model.py's
+`SkyModel`, which this model uses for observations, colours and exposures), made robust by
+the soft-L1 function: f(r) = r sqrt(2 / (1 + sqrt(1 + (r / delta)^2))) has f^2 = rho(r), so
+that least squares on f minimises the robust loss. Divided by the noise level sigma they are
+the data part of the least-squares vector; the prior's z-scores are the rest
+(fit/quantities.py).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from atmos_warp.errors import OptionError
+from atmos_warp.parameters import AtmosphereParameters
+from atmos_warp.precompute import AtmospherePrecomputation
+
+from .direct_single_scattering import DirectSingleScattering
+from .model import DEFAULT_ROBUST_SCALE, SkyModel, WarpSkyRadiance, prepare_observations
+from .quantities import QUANTITIES, NO_PRIOR, Prior, QuantityMap
+
+#: Forward-difference step in z for the coarse multiple-scattering Jacobian.
+_JACOBIAN_STEP = 1e-2
+
+
+def robust_residual(r, scale: float | None):
+    """f(r) with f^2 = soft-L1 rho(r) = 2 s^2 (sqrt(1 + (r/s)^2) - 1), smooth at 0 (r if scale is None)."""
+    if scale is None:
+        return r
+    return r * jnp.sqrt(2.0 / (1.0 + jnp.sqrt(1.0 + (r / scale) ** 2)))
+
+
+class AccurateSkyModel:
+    """Samples, free quantities and options -> the least-squares vector F(z) of the fit (module text).
+
+    z holds one unconstrained coordinate per free quantity (`fit.quantities.Quantity.value_of`).
+    `F(z) = [sqrt(w) f(r) / sigma ; prior z-scores]`, so that Phi = |F|^2 / 2 is the negative
+    log posterior. `sigma` (relative noise of a sample) is set by the solver.
+    """
+
+    def __init__(self, samples, initial: AtmosphereParameters, free: Sequence[str], *, relative: bool = False,
+                 white_balance: bool = False, prior: Prior = NO_PRIOR, coarse_sizes="small",
+                 jacobian_sizes="tiny", reference_sizes="bruneton", orders: int = 4,
+                 robust_scale: float | None = DEFAULT_ROBUST_SCALE, model_wavelengths_nm=None, observations=None,
+                 precision: str = "float32") -> None:
+        obs = observations or prepare_observations(samples)
+        if np.any(obs.altitude_m + initial.bottom_radius_m >= initial.top_radius_m):
+            raise OptionError("sample altitude_m reaches the top of the atmosphere; a fit needs observers inside it")
+        self.sky = SkyModel(None, initial, ("mie_phase_g",), relative, white_balance=white_balance, sizes=coarse_sizes,
+                            orders=orders, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
+                            observations=obs)
+        self.observations = obs
+        self.initial = self.sky.initial
+        self.free = tuple(free)
+        self.prior = prior
+        self.quantities = QuantityMap(self.initial, self.free)
+        self.coarse_sizes, self.jacobian_sizes, self.reference_sizes = coarse_sizes, jacobian_sizes, reference_sizes
+        self.orders = orders
+        self.sigma = 0.05
+        geometry = self.sky.geometry
+        keys = self.quantities.touched_keys
+        self.single = DirectSingleScattering(self.initial, geometry)
+        self.multiple = WarpSkyRadiance(self.initial, keys, geometry, coarse_sizes, orders, precision, lookup="multiple")
+        self.multiple_for_jacobian = WarpSkyRadiance(self.initial, keys, geometry, jacobian_sizes, orders, precision, lookup="multiple")
+        self.correction = np.ones((obs.n_samples, self.initial.n_wavelengths))
+        self.jacobian_correction = np.ones_like(self.correction)
+        self._used = jnp.asarray(obs.usable.reshape(-1))
+        self._sqrt_weights = jnp.sqrt(jnp.asarray(obs.weights.reshape(-1)))
+        self.z0 = np.array([QUANTITIES[name].coordinate_of(self.quantities.initial[name]) for name in self.free])
+        self._priors = [(index, name, prior.mean_and_sd(name)) for index, name in enumerate(self.free) if prior.mean_and_sd(name)]
+        self.reference_seconds: list[float] = []
+        self._jit_single = jax.jit(lambda z: self.single.radiance(self.kernel_values(z)))
+
+    # ------------------------------------------------------------------ z -> values
+    def free_values(self, z) -> dict[str, jax.Array]:
+        return {name: QUANTITIES[name].value_of(z[i]) for i, name in enumerate(self.free)}
+
+    def kernel_values(self, z) -> dict[str, jax.Array]:
+        return self.quantities.kernel_values(self.free_values(z))
+
+    def parameters(self, z) -> AtmosphereParameters:
+        return self.quantities.parameters({k: float(v) for k, v in self.free_values(jnp.asarray(z)).items()})
+
+    def _values_tuple(self, z):
+        values = self.kernel_values(z)
+        return tuple(jnp.asarray(values[key], dtype=jnp.float64) for key in self.quantities.touched_keys)
+
+    # ------------------------------------------------------------------ radiance and residuals
+    def radiance(self, z) -> jax.Array:
+        values = self.kernel_values(z)
+        single = self.single.radiance(values)
+        multiple = self.multiple.radiance(tuple(jnp.asarray(values[k], dtype=jnp.float64) for k in self.quantities.touched_keys))
+        return single + multiple * jnp.asarray(self.correction)
+
+    def data_residuals_of_radiance(self, radiance) -> jax.Array:
+        """The robust, weighted log-ratio residuals (usable entries only, not divided by sigma)."""
+        r, _ = self.sky.residuals_of_radiance(radiance)
+        return (self._sqrt_weights * robust_residual(r.reshape(-1), self.sky.robust_scale))[self._used]
+
+    def prior_residuals(self, z) -> jax.Array:
+        if not self._priors:
+            return jnp.zeros((0,))
+        values = self.free_values(z)
+        return jnp.stack([QUANTITIES[name].prior_residual(values[name], mean, sd) for _, name, (mean, sd) in self._priors])
+
+    def vector(self, z) -> jax.Array:
+        return jnp.concatenate([self.data_residuals_of_radiance(self.radiance(z)) / self.sigma, self.prior_residuals(z)])
+
+    def objective(self, z) -> jax.Array:
+        """Phi = |F|^2 / 2: the value the solver minimises; its gradient is exact (JAX + the Warp adjoint)."""
+        F = self.vector(z)
+        return 0.5 * jnp.sum(F * F)
+
+    # ------------------------------------------------------------------ the Gauss-Newton Jacobian
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """dF/dz: exact for single scattering and the prior (forward-mode JAX), forward differences
+        of the `jacobian_sizes` tables (scaled to the corrected coarse ones) for the higher orders.
+        For the Gauss-Newton matrix only; the gradient is exact (`objective`)."""
+        z = jnp.asarray(z, dtype=jnp.float64)
+        values = self._values_tuple(z)
+        base = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in values])
+        columns = []
+        for i in range(z.size):
+            step = np.zeros(z.size)
+            step[i] = _JACOBIAN_STEP
+            shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z + step)])
+            columns.append((shifted - base) / _JACOBIAN_STEP)
+        d_multiple = np.stack(columns, axis=-1) * (self.correction * self.jacobian_correction)[..., None]
+        d_single = np.asarray(jax.jacfwd(self._jit_single)(z))
+        radiance = np.asarray(self._jit_single(z)) + self.multiple.forward_numpy(*[np.asarray(v) for v in values]) * self.correction
+        d_radiance = jnp.asarray(np.moveaxis(d_single + d_multiple, -1, 0))  # (P, n, C)
+        push = jax.vmap(lambda tangent: jax.jvp(self.data_residuals_of_radiance, (jnp.asarray(radiance),), (tangent,))[1])
+        d_data = np.asarray(push(d_radiance)).T / self.sigma
+        d_prior = np.asarray(jax.jacfwd(self.prior_residuals)(z)).reshape(-1, z.size)
+        return np.concatenate([d_data, d_prior], axis=0)
+
+    # ------------------------------------------------------------------ corrections
+    def refresh_jacobian_correction(self, z: np.ndarray) -> None:
+        """Scale the Jacobian tables' higher orders to the coarse ones at z."""
+        values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
+        coarse = self.multiple.forward_numpy(*values)
+        jacobian_tables = self.multiple_for_jacobian.forward_numpy(*values)
+        self.jacobian_correction = _safe_ratio(coarse, jacobian_tables)
+
+    def reference_evaluation(self, z: np.ndarray, extra_geometry=None) -> dict[str, np.ndarray]:
+        """Reference-size tables at z: their higher orders and total sky radiance at the samples (and `extra_geometry`)."""
+        start = time.perf_counter()
+        parameters = self.parameters(z)
+        with AtmospherePrecomputation(parameters, self.reference_sizes, self.orders) as precomputation:
+            precomputation.run()
+            geometry = self.sky.geometry
+            out = {
+                "multiple": precomputation.to_channels(precomputation.multiple_scattering_radiance(*geometry)),
+                "total": precomputation.to_channels(precomputation.sky_radiance(*geometry)[0]),
+            }
+            if extra_geometry is not None:
+                out["extra_total"] = precomputation.to_channels(precomputation.sky_radiance(*extra_geometry)[0])
+        self.reference_seconds.append(time.perf_counter() - start)
+        return out
+
+    def refresh_correction(self, z: np.ndarray, reference: dict[str, np.ndarray]) -> None:
+        values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
+        coarse = self.multiple.forward_numpy(*values)
+        self.correction = _safe_ratio(reference["multiple"], coarse)
+        self.jacobian_correction = _safe_ratio(coarse, self.multiple_for_jacobian.forward_numpy(*values))
+
+    def agreement_with_reference_tables(self, z: np.ndarray, reference: dict[str, np.ndarray]) -> dict[str, float]:
+        """|model / reference tables' sky radiance - 1| at the usable samples: median, p95, max."""
+        model = np.asarray(self.radiance(jnp.asarray(z)))
+        total = reference["total"]
+        ok = (total > 0) & self.observations.usable.any(axis=1)[:, None]
+        error = np.abs(model[ok] / total[ok] - 1.0)
+        if error.size == 0:
+            return {"median": math.nan, "p95": math.nan, "max": math.nan}
+        return {"median": float(np.median(error)), "p95": float(np.percentile(error, 95)), "max": float(error.max())}
+
+
+def _safe_ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(denominator > 0, numerator / denominator, 1.0)
+    return np.where(np.isfinite(ratio) & (ratio > 0), ratio, 1.0)

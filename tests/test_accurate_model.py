@@ -1,0 +1,78 @@
+"""The fit's accurate model (fit/accurate_model.py) and its Levenberg-Marquardt solve (fit/least_squares.py)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from atmos_warp.lookups import sky_coordinates
+from atmos_warp.parameters import earth
+from atmos_warp.precompute import AtmospherePrecomputation
+from fit.accurate_model import AccurateSkyModel
+from fit.least_squares import fit_sky
+from fit.quantities import EARTH_PRIOR, QUANTITIES, QuantityMap
+from fit.samples import SkySamples
+
+FREE = ("aerosol_optical_depth_550nm", "angstrom_exponent", "mie_phase_g", "mie_scale_height_m", "ground_albedo")
+
+
+def sample_directions(n=120, seed=3):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0, 85, n), rng.uniform(0, 180, n), rng.choice([30.0, 60.0, 80.0], n)
+
+
+def spectral_samples(values, view, azimuth, sun, wavelengths):
+    n = view.size
+    return SkySamples(view, azimuth, sun, np.zeros(n), np.ones(n), values, tuple(f"L_{w:g}" for w in wavelengths), np.zeros(n, int))
+
+
+def test_the_multiple_scattering_lookup_is_the_sky_radiance_without_single_scattering():
+    parameters = earth()
+    view, azimuth, sun = sample_directions(40)
+    geometry = sky_coordinates(parameters, 0.0, np.radians(view), np.radians(sun), np.radians(azimuth))
+    single_only = AtmospherePrecomputation(parameters, "tiny", 1).run()
+    assert np.all(single_only.to_channels(single_only.multiple_scattering_radiance(*geometry)) == 0.0)
+    two_orders = AtmospherePrecomputation(parameters, "tiny", 2).run()
+    sky = two_orders.to_channels(two_orders.sky_radiance(*geometry)[0])
+    multiple = two_orders.to_channels(two_orders.multiple_scattering_radiance(*geometry))
+    single = single_only.to_channels(single_only.sky_radiance(*geometry)[0])
+    np.testing.assert_allclose(sky - multiple, single, rtol=1e-5)
+    assert np.all(multiple > 0.0)
+
+
+def test_the_objective_gradient_matches_central_differences_in_float64():
+    parameters = earth()
+    view, azimuth, sun = sample_directions(30)
+    geometry = sky_coordinates(parameters, 0.0, np.radians(view), np.radians(sun), np.radians(azimuth))
+    pc = AtmospherePrecomputation(parameters, "tiny", 2).run()
+    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(1).uniform(0.9, 1.1, (30, 3))
+    samples = spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
+    model = AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+    import jax
+
+    z = jnp.asarray(model.z0 + 0.1)
+    gradient = np.asarray(jax.grad(model.objective)(z))
+    for i in range(z.size):
+        h = 1e-4
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+
+
+def test_the_fit_recovers_an_atmosphere_unlike_the_start_from_its_own_model():
+    """Noise-free samples of the model itself (tiny tables as coarse and reference): recovery to 1e-3."""
+    base = earth()
+    truth = {"aerosol_optical_depth_550nm": 0.3, "angstrom_exponent": 1.3, "mie_phase_g": 0.72,
+             "mie_scale_height_m": 2500.0, "ground_albedo": 0.25}
+    view, azimuth, sun = sample_directions()
+    placeholder = spectral_samples(np.ones((view.size, 3)), view, azimuth, sun, base.wavelengths_nm)
+    generator = AccurateSkyModel(placeholder, base, FREE, coarse_sizes="tiny")
+    z_truth = jnp.asarray([QUANTITIES[name].coordinate_of(truth[name]) for name in FREE])
+    observed = np.asarray(generator.radiance(z_truth))
+    samples = spectral_samples(observed, view, azimuth, sun, base.wavelengths_nm)
+    outcome = fit_sky(samples, base, FREE, coarse_sizes="tiny", jacobian_sizes="tiny", reference_sizes="tiny")
+    assert outcome.converged, outcome.message
+    for name, value in truth.items():
+        assert outcome.quantities[name] == pytest.approx(value, rel=2e-3), name
+    assert max(outcome.rel_rms_final.values()) < 1e-3
+    assert outcome.agreement["median"] < 0.05  # tiny tables' own single scattering differs from the exact one
+    parameters = QuantityMap(base, FREE).parameters(truth)
+    assert outcome.parameters.mie_phase_g == pytest.approx(parameters.mie_phase_g, abs=1e-3)
