@@ -147,19 +147,6 @@ class DirectSingleScattering:
     parameters'), and returns the (n, C) radiance in W m^-2 sr^-1 nm^-1 at the base's wavelengths.
     """
 
-    KEYS = (
-        "solar_irradiance_w_m2_nm",
-        "rayleigh_scattering_per_m",
-        "rayleigh_scale_height_m",
-        "mie_scattering_per_m",
-        "mie_extinction_per_m",
-        "mie_scale_height_m",
-        "mie_phase_g",
-        "ozone_absorption_per_m",
-        "ozone_center_altitude_m",
-        "ozone_width_m",
-    )
-
     def __init__(self, base: AtmosphereParameters, geometry, intervals: int = INTERVALS,
                  subdivisions: int = SUBDIVISIONS, sun_intervals: int = SUN_INTERVALS) -> None:
         self.base = base
