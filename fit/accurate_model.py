@@ -60,7 +60,8 @@ def robust_residual(r, scale: float | None):
 class AccurateSkyModel:
     """Samples, free quantities and options -> the least-squares vector F(z) of the fit (module text).
 
-    z holds one unconstrained coordinate per free quantity (`fit.quantities.Quantity.value_of`).
+    z holds one solver coordinate per free quantity (`fit.quantities.Quantity.value_of`: the log of
+    positive quantities, else the value).
     `F(z) = [sqrt(w) f(r) / sigma ; prior z-scores]`, so that Phi = |F|^2 / 2 is the negative
     log posterior. `sigma` (relative noise of a sample) is set by the solver.
     """
@@ -91,12 +92,20 @@ class AccurateSkyModel:
         self.multiple_for_jacobian = WarpSkyRadiance(self.initial, keys, geometry, jacobian_sizes, orders, precision, lookup="multiple")
         self.correction = np.ones((obs.n_samples, self.initial.n_wavelengths))
         self.jacobian_correction = np.ones_like(self.correction)
+        # The secant part of the correction (`set_secant`): log C moves along the last refresh step.
+        self.correction_slope = np.zeros_like(self.correction)
+        self.correction_anchor = np.zeros(len(free))
+        self.correction_direction = np.zeros(len(free))
         self._used = jnp.asarray(obs.usable.reshape(-1))
         self._sqrt_weights = jnp.sqrt(jnp.asarray(obs.weights.reshape(-1)))
         self.z0 = np.array([QUANTITIES[name].coordinate_of(self.quantities.initial[name]) for name in self.free])
         self._priors = [(index, name, prior.mean_and_sd(name)) for index, name in enumerate(self.free) if prior.mean_and_sd(name)]
         self.reference_seconds: list[float] = []
         self._jit_single = jax.jit(lambda z: self.single.radiance(self.kernel_values(z)))
+        self._jit_objective = jax.jit(self._objective)
+        self._jit_value_and_grad = jax.jit(jax.value_and_grad(self._objective))
+        self._jit_push = jax.jit(lambda radiance, tangents: jax.vmap(
+            lambda tangent: jax.jvp(self.data_residuals_of_radiance, (radiance,), (tangent,))[1])(tangents))
 
     # ------------------------------------------------------------------ z -> values
     def free_values(self, z) -> dict[str, jax.Array]:
@@ -113,11 +122,21 @@ class AccurateSkyModel:
         return tuple(jnp.asarray(values[key], dtype=jnp.float64) for key in self.quantities.touched_keys)
 
     # ------------------------------------------------------------------ radiance and residuals
-    def radiance(self, z) -> jax.Array:
+    def _correction_arguments(self):
+        return tuple(jnp.asarray(x) for x in (self.correction, self.correction_slope, self.correction_anchor, self.correction_direction))
+
+    @staticmethod
+    def _correction_at(z, correction):
+        """C(z) = C_k exp(slope ((z - z_k) . direction)): the refreshed ratio, and its secant change along the last step."""
+        ratio, slope, anchor, direction = correction
+        return ratio * jnp.exp(slope * jnp.dot(z - anchor, direction))
+
+    def radiance(self, z, correction=None) -> jax.Array:
         values = self.kernel_values(z)
         single = self.single.radiance(values)
         multiple = self.multiple.radiance(tuple(jnp.asarray(values[k], dtype=jnp.float64) for k in self.quantities.touched_keys))
-        return single + multiple * jnp.asarray(self.correction)
+        correction = self._correction_arguments() if correction is None else correction
+        return single + multiple * self._correction_at(jnp.asarray(z), correction)
 
     def data_residuals_of_radiance(self, radiance) -> jax.Array:
         """The robust, weighted log-ratio residuals (usable entries only, not divided by sigma)."""
@@ -130,13 +149,24 @@ class AccurateSkyModel:
         values = self.free_values(z)
         return jnp.stack([QUANTITIES[name].prior_residual(values[name], mean, sd) for _, name, (mean, sd) in self._priors])
 
+    def _vector(self, z, correction, sigma) -> jax.Array:
+        return jnp.concatenate([self.data_residuals_of_radiance(self.radiance(z, correction)) / sigma, self.prior_residuals(z)])
+
+    def _objective(self, z, correction, sigma) -> jax.Array:
+        F = self._vector(z, correction, sigma)
+        return 0.5 * jnp.sum(F * F)
+
     def vector(self, z) -> jax.Array:
-        return jnp.concatenate([self.data_residuals_of_radiance(self.radiance(z)) / self.sigma, self.prior_residuals(z)])
+        return self._vector(jnp.asarray(z), self._correction_arguments(), self.sigma)
 
     def objective(self, z) -> jax.Array:
-        """Phi = |F|^2 / 2: the value the solver minimises; its gradient is exact (JAX + the Warp adjoint)."""
-        F = self.vector(z)
-        return 0.5 * jnp.sum(F * F)
+        """Phi = |F|^2 / 2: the value the solver minimises (compiled once; the correction and sigma are arguments)."""
+        return self._jit_objective(jnp.asarray(z, dtype=jnp.float64), self._correction_arguments(), self.sigma)
+
+    def objective_and_gradient(self, z) -> tuple[float, np.ndarray]:
+        """Phi and its exact gradient (JAX for single scattering and the prior, the Warp tape for the higher orders)."""
+        phi, gradient = self._jit_value_and_grad(jnp.asarray(z, dtype=jnp.float64), self._correction_arguments(), self.sigma)
+        return float(phi), np.asarray(gradient, dtype=np.float64)
 
     # ------------------------------------------------------------------ the Gauss-Newton Jacobian
     def jacobian(self, z: np.ndarray) -> np.ndarray:
@@ -152,12 +182,14 @@ class AccurateSkyModel:
             step[i] = _JACOBIAN_STEP
             shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z + step)])
             columns.append((shifted - base) / _JACOBIAN_STEP)
-        d_multiple = np.stack(columns, axis=-1) * (self.correction * self.jacobian_correction)[..., None]
+        correction = np.asarray(self._correction_at(z, self._correction_arguments()))
+        multiple = self.multiple.forward_numpy(*[np.asarray(v) for v in values])
+        d_multiple = np.stack(columns, axis=-1) * (correction * self.jacobian_correction)[..., None]
+        d_multiple += (multiple * correction * self.correction_slope)[..., None] * self.correction_direction
         d_single = np.asarray(jax.jacfwd(self._jit_single)(z))
-        radiance = np.asarray(self._jit_single(z)) + self.multiple.forward_numpy(*[np.asarray(v) for v in values]) * self.correction
+        radiance = np.asarray(self._jit_single(z)) + multiple * correction
         d_radiance = jnp.asarray(np.moveaxis(d_single + d_multiple, -1, 0))  # (P, n, C)
-        push = jax.vmap(lambda tangent: jax.jvp(self.data_residuals_of_radiance, (jnp.asarray(radiance),), (tangent,))[1])
-        d_data = np.asarray(push(d_radiance)).T / self.sigma
+        d_data = np.asarray(self._jit_push(jnp.asarray(radiance), d_radiance)).T / self.sigma
         d_prior = np.asarray(jax.jacfwd(self.prior_residuals)(z)).reshape(-1, z.size)
         return np.concatenate([d_data, d_prior], axis=0)
 
@@ -182,14 +214,30 @@ class AccurateSkyModel:
             }
             if extra_geometry is not None:
                 out["extra_total"] = precomputation.to_channels(precomputation.sky_radiance(*extra_geometry)[0])
+                out["extra_multiple"] = precomputation.to_channels(precomputation.multiple_scattering_radiance(*extra_geometry))
         self.reference_seconds.append(time.perf_counter() - start)
         return out
 
-    def refresh_correction(self, z: np.ndarray, reference: dict[str, np.ndarray]) -> None:
+    def refresh_correction(self, z: np.ndarray, reference: dict[str, np.ndarray], previous: tuple | None = None) -> None:
+        """C from the reference's higher orders at z; with `previous` = (z_prev, C_prev) of the last
+        refresh, also its secant: log C changes along z - z_prev as it did from z_prev to z."""
         values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
         coarse = self.multiple.forward_numpy(*values)
         self.correction = _safe_ratio(reference["multiple"], coarse)
+        self.correction_slope = np.zeros_like(self.correction)
+        self.correction_anchor = np.asarray(z, dtype=np.float64).copy()
+        self.correction_direction = np.zeros(len(self.free))
+        if previous is not None:
+            step = self.correction_anchor - np.asarray(previous[0], dtype=np.float64)
+            if float(step @ step) > 0:
+                self.correction_slope = np.log(self.correction) - np.log(previous[1])
+                self.correction_direction = step / float(step @ step)
         self.jacobian_correction = _safe_ratio(coarse, self.multiple_for_jacobian.forward_numpy(*values))
+
+    def radiance_elsewhere(self, z, geometry, reference_multiple: np.ndarray) -> np.ndarray:
+        """The model at other rays (held-out samples): exact single scattering plus the reference tables' higher orders."""
+        single = DirectSingleScattering(self.initial, geometry)
+        return np.asarray(single.radiance(self.kernel_values(jnp.asarray(z)))) + reference_multiple
 
     def agreement_with_reference_tables(self, z: np.ndarray, reference: dict[str, np.ndarray]) -> dict[str, float]:
         """|model / reference tables' sky radiance - 1| at the usable samples: median, p95, max."""

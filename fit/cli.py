@@ -12,9 +12,8 @@ from pathlib import Path
 
 from atmos_warp.errors import OptionError
 
-from .plausibility import PRIORS
-
-DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
+from .quantities import DEFAULT_FREE as FREE_QUANTITIES
+from .quantities import QUANTITIES
 
 
 def _parse_pixel(text: str) -> tuple[float, float]:
@@ -38,7 +37,7 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     from render.cameras import Camera
     from render.image_io import read_image
 
-    from .photo import photo_to_samples, save_mask_png
+    from .photo import photo_to_samples
     from .samples import concatenate
 
     n = len(args.photo)
@@ -74,10 +73,20 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
             + ", ".join(f"{reason} {count}" for reason, count in result.reasons.items() if count),
             file=sys.stderr,
         )
-        mask_png = args.output.with_name(f"{args.output.stem}.mask{index if n > 1 else ''}.png")
-        save_mask_png(mask_png, result, image.rgb)
         results.append((result, image, camera))
     return concatenate([r[0].samples for r in results]), results
+
+
+def write_photo_masks(output: Path, photos: list) -> list[Path]:
+    """FITTED.mask.png (FITTED.mask<i>.png for several photos): written with the fit's outputs, never before."""
+    from .photo import save_mask_png
+
+    paths = []
+    for index, (result, image, _) in enumerate(photos):
+        path = output.with_name(f"{output.stem}.mask{index if len(photos) > 1 else ''}.png")
+        save_mask_png(path, result, image.rgb)
+        paths.append(path)
+    return paths
 
 
 def _check_sun_within_tables(samples, parameters) -> None:
@@ -108,7 +117,10 @@ def command_fit(args: argparse.Namespace) -> None:
         raise OptionError("-o FITTED.json is required (or --evaluate to print the loss and gradient)")
     if args.output is not None:
         ensure_writable_folder(args.output)
-    free = [name.strip() for name in args.free.split(",") if name.strip()]
+    from .quantities import load_prior, parse_free
+
+    free = parse_free(args.free)  # checked before any work (a photo writes its mask)
+    prior = load_prior(args.prior)
     relative = args.relative or bool(args.photo)
     if args.photo:
         if args.output is None:
@@ -127,65 +139,80 @@ def command_fit(args: argparse.Namespace) -> None:
     else:
         initial = load_parameters(args)
     _check_sun_within_tables(samples, initial)
-    from .solve import evaluate_loss_and_gradient, fit_atmosphere
+    fitted_samples, heldout = samples, None
+    if args.holdout_group is not None or args.holdout_fraction is not None:
+        if args.holdout_group is not None and args.holdout_fraction is not None:
+            raise OptionError("give --holdout-group or --holdout-fraction, not both")
+        from .samples import split_holdout
 
+        groups = None
+        if args.holdout_group is not None:
+            try:
+                groups = [int(part) for part in str(args.holdout_group).split(",") if part.strip()]
+            except ValueError:
+                raise OptionError(f"--holdout-group {args.holdout_group!r}: give group numbers, N or N,M,...") from None
+        fitted_samples, heldout = split_holdout(samples, groups, args.holdout_fraction)
+    options = dict(relative=relative, white_balance=args.white_balance, prior=prior, coarse_sizes=args.coarse_size,
+                   reference_sizes=args.table_size, orders=args.orders)
     if args.evaluate:
-        loss, gradient = evaluate_loss_and_gradient(
-            samples, initial, free, relative, sizes=args.table_size, orders=args.orders,
-            white_balance=args.white_balance, prior=args.prior,
-        )
-        print(json.dumps({"loss": loss, "gradient": gradient}, indent=2))
+        print(json.dumps(evaluate_objective(fitted_samples, initial, free, **options), indent=2))
         return
-    from .report import write_fit_outputs
+    from .least_squares import fit_sky
+    from .report import outcome_summary_line, write_outcome_outputs
 
-    def progress(step: int, loss: float, seconds: float) -> None:
+    def progress(message: str) -> None:
         if not args.quiet:
-            print(f"[atmos-warp] fit step {step}: loss {loss:.6g} ({seconds:.1f} s)", file=sys.stderr, flush=True)
+            print(f"[atmos-warp] fit {message}", file=sys.stderr, flush=True)
 
-    result = fit_atmosphere(
-        samples,
-        initial,
-        free,
-        relative,
-        sizes=args.table_size,
-        orders=args.orders,
-        max_steps=args.max_steps,
-        progress=progress,
-        white_balance=args.white_balance,
-        prior=args.prior,
-    )
-    written = write_fit_outputs(args.output, result, samples, photo=photos or None)
-    print(
-        f"fit {'converged' if result.converged else 'did NOT converge'} in {result.steps} steps ({result.wall_s:.1f} s): "
-        f"loss {result.loss_initial:.4g} -> {result.loss_final:.4g}; {result.message}",
-        file=sys.stderr,
-    )
-    paths = written.values() if isinstance(written, dict) else written
-    for path in paths:
+    outcome = fit_sky(fitted_samples, initial, free, max_steps=args.max_steps, heldout=heldout, progress=progress, **options)
+    written = write_outcome_outputs(args.output, outcome, fitted_samples, photo=photos or None)
+    written = {**written, **{f"mask{index}": path for index, path in enumerate(write_photo_masks(args.output, photos))}}
+    rms = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.rel_rms_final.items())
+    print(f"fit {'converged' if outcome.converged else 'did NOT converge'} in {outcome.steps} steps ({outcome.wall_s:.1f} s): "
+          f"relative RMS {rms}; {outcome.message}", file=sys.stderr)
+    print("  " + ", ".join(f"{name} {outcome.quantities[name]:.4g} +- {outcome.std_errors[name]:.2g}" for name in free), file=sys.stderr)
+    print(f"  {outcome_summary_line(outcome)} (prior: {args.prior})", file=sys.stderr)
+    if outcome.heldout is not None:
+        held = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.heldout["rel_rms"].items())
+        print(f"  held out ({outcome.heldout['n_samples']} samples): relative RMS {held}", file=sys.stderr)
+    outside = [name for name in free if not _inside_clear_sky_range(name, outcome.quantities[name])]
+    if outside:
+        print(f"  note: outside the clear-sky ranges: {', '.join(outside)} (see 'quantities' in the report)", file=sys.stderr)
+    for path in written.values():
         print(f"  wrote {path}", file=sys.stderr)
-    from .plausibility import implausible_summary
-
-    implausible = implausible_summary(json.loads(written["report"].read_text()))
-    if implausible:
-        print(f"  note: outside the ranges of clear Earth skies: {implausible} (see 'plausibility' in the report)", file=sys.stderr)
-    if not result.converged:
+    if not outcome.converged:
         raise SystemExit(3)
 
 
-def add_subcommands(commands) -> None:
-    from atmos_warp.cli import add_parameters_options
+def _inside_clear_sky_range(name: str, value: float) -> bool:
+    from .quantities import QUANTITIES
 
-    p = commands.add_parser("fit", help="fit atmosphere parameters to sky samples (CSV) or photos")
-    p.add_argument("samples", nargs="*", type=Path, help="sky samples CSV file(s), each one group (one sun, one exposure)")
-    add_parameters_options(p)
-    p.add_argument("--free", default=DEFAULT_FREE, help=f"parameters to fit, by JSON key (default {DEFAULT_FREE})")
-    p.add_argument("--relative", action="store_true", help="the colours have an unknown scale (photos: always)")
-    p.add_argument("--white-balance", action="store_true", help="also fit a gain per colour channel (photos)")
-    p.add_argument(
-        "--prior", choices=PRIORS, default="none",
-        help="'earth': keep the free scale heights, g and albedo inside the ranges clear Earth skies show "
-        "(no pull inside them; see fit/plausibility.py). Default none",
-    )
+    low, high = QUANTITIES[name].clear_sky_range
+    return low <= value <= high
+
+
+def evaluate_objective(samples, initial, free, precision: str = "float32", **options) -> dict:
+    """The fit's objective at the initial atmosphere and its gradient with respect to each free quantity, in its unit."""
+    import jax
+    import jax.numpy as jnp
+
+    from .accurate_model import AccurateSkyModel
+    from .quantities import QUANTITIES
+
+    reference = options.pop("reference_sizes")
+    model = AccurateSkyModel(samples, initial, free, **options, reference_sizes=reference, precision=precision)
+    objective, gradient = model.objective_and_gradient(model.z0)
+    z = jnp.asarray(model.z0)
+    out = {}
+    for i, name in enumerate(free):
+        dq_dz = float(jax.grad(lambda t, i=i, name=name: QUANTITIES[name].value_of(t[i]))(z)[i])
+        out[name] = gradient[i] / dq_dz
+    return {"objective": objective, "gradient": out, "units": {name: f"per {QUANTITIES[name].unit}" for name in free},
+            "quantities": {name: model.quantities.initial[name] for name in free},
+            "note": f"on the {options['coarse_sizes']} tables without a correction (the fit's first stage)"}
+
+
+def _add_photo_options(p) -> None:
     p.add_argument("--photo", action="append", type=Path, help="a photo (EXR linear, PNG/JPEG sRGB); repeat for several")
     p.add_argument("--camera", choices=("equirect", "fisheye-equidistant", "fisheye-equisolid", "pinhole"))
     p.add_argument("--fov", type=float, help="field of view in degrees (pinhole: horizontal; fisheye: across the image)")
@@ -202,9 +229,41 @@ def add_subcommands(commands) -> None:
     p.add_argument("--mask", action="append", help="user mask image (white = sky), per photo")
     p.add_argument("--altitude-m", type=float, default=0.0, help="observer altitude in m (photos)")
     p.add_argument("--samples-per-photo", type=int, default=500, help="sky samples drawn from each photo (default 500)")
-    p.add_argument("--table-size", default="small", help="table sizes of the model during the fit (default small)")
+
+
+def add_subcommands(commands) -> None:
+    from atmos_warp.cli import add_parameters_options
+
+    p = commands.add_parser("fit", help="fit atmosphere parameters to sky samples (CSV) or photos")
+    p.add_argument("samples", nargs="*", type=Path, help="sky samples CSV file(s), each one group (one sun, one exposure)")
+    add_parameters_options(p)
+    p.add_argument("--free", default=",".join(FREE_QUANTITIES),
+                   help=f"quantities to fit (fit/quantities.py): {', '.join(QUANTITIES)}; default {','.join(FREE_QUANTITIES)}")
+    p.add_argument("--relative", action="store_true", help="the colours have an unknown scale (photos: always)")
+    p.add_argument("--white-balance", action="store_true", help="also fit a gain per colour channel (photos)")
+    p.add_argument("--prior", default="earth",
+                   help="earth (default: Gaussian priors whose 95 %% ranges are the clear-sky ranges of fit/quantities.py), "
+                   "none, or a JSON file {quantity: [low, high]}")
+    _add_photo_options(p)
+    p.add_argument("--table-size", default="bruneton", help="reference tables the fit's answer is decided on (default bruneton: what you render with)")
+    p.add_argument("--coarse-size", default="tiny", help="tables of the solver's higher orders between refreshes (default tiny)")
+    p.add_argument("--holdout-group", help="fit without these groups (photos or scans: N or N,M,...) and report the error on them")
+    p.add_argument("--holdout-fraction", type=float, help="fit without a random fraction of each group's samples and report the error on them")
     p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
-    p.add_argument("--max-steps", type=int, default=100, help="optimizer steps at most (default 100)")
+    p.add_argument("--max-steps", type=int, default=30, help="Levenberg-Marquardt steps at most per solve (default 30)")
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")
     p.add_argument("-o", "--output", type=Path, help="FITTED.json (report and plots beside it)")
     p.set_defaults(handler=command_fit)
+
+    from .validate import command_validate
+
+    v = commands.add_parser("validate", help="the error of a fitted atmosphere on sky samples (CSV) or photos it was not fitted to")
+    v.add_argument("fitted", type=Path, help="FITTED.json (the parameters a fit wrote)")
+    v.add_argument("samples", nargs="*", type=Path, help="sky samples CSV file(s), each one group")
+    v.add_argument("--relative", action="store_true", help="the colours have an unknown scale (photos: always)")
+    v.add_argument("--white-balance", action="store_true", help="also solve a gain per colour channel (photos)")
+    _add_photo_options(v)
+    v.add_argument("--table-size", default="bruneton", help="tables of the prediction (default bruneton)")
+    v.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
+    v.add_argument("-o", "--output", type=Path, required=True, help="VALIDATION.json (the plot beside it)")
+    v.set_defaults(handler=command_validate)

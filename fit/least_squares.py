@@ -14,14 +14,16 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
   the optimum). optimistix's LevenbergMarquardt builds J by differentiating F itself (one
   backward pass per residual through the Warp tape, or a forward mode Warp does not have),
   which is why the iteration is written here; optimistix stays the fit's BFGS (fit/solve.py).
-* **Refreshes** (`fit_sky`): a first solve on the coarse tables alone (C = 1), then solves with
-  C refreshed from reference tables at the last answer, until an answer moves by less than
-  `MOVE_TOLERANCE` posterior standard deviations; the answer is then evaluated once more on
-  the reference tables (the model's agreement with them is reported, and held-out samples are
-  predicted there).
+* **Refreshes** (`fit_sky`): a first solve whose correction follows `intermediate_sizes` tables
+  (`small`) at every accepted step (cheap, no tape), then solves with C fixed from reference
+  tables at the last answer, refreshed until an answer moves by less than `MOVE_TOLERANCE`
+  posterior standard deviations; the answer is then evaluated once more on the reference
+  tables (the model's agreement with them is reported, and held-out samples are predicted there).
 * **Noise level**: sigma, the relative error of one sample, is the residual RMS of the last
   solve (at least `SIGMA_FLOOR`): the data's weight against the prior is set by how well the
   model fits, as in empirical Bayes. Standard errors come from (J^T J)^-1 at the answer.
+* **Amounts first**: the first stage solves for the amounts (AOD, g, albedo) with the profile and
+  spectral-shape quantities held, then for all (`_first_stage`).
 * **Multi-start**: when the first answer has a quantity outside its clear-sky range, the first
   solve is repeated from the `STARTS` atmospheres (clear, hazy, dusty); every optimum is listed,
   the lowest Phi goes on.
@@ -46,10 +48,13 @@ from .model import FitError, prepare_observations, relative_rms_per_channel
 from .quantities import QUANTITIES, NO_PRIOR, Prior
 
 MOVE_TOLERANCE = 0.2
-MAX_REFRESHES = 3
+MAX_REFRESHES = 4
 SIGMA_FLOOR = 0.003
 DEFAULT_TOLERANCE = 1e-3
 MAX_REJECTIONS = 10
+#: Held in the first solve of the first stage (see `_first_stage`).
+SHAPE_QUANTITIES = ("mie_scale_height_m", "rayleigh_scale_height_m", "aerosol_single_scattering_albedo", "angstrom_exponent",
+                    "surface_pressure_pa", "ozone_column_du")
 #: Distinct starting atmospheres for multi-start (values of the aerosol quantities).
 STARTS = {
     "clear": {"aerosol_optical_depth_550nm": 0.05, "angstrom_exponent": 1.4, "aerosol_single_scattering_albedo": 0.95,
@@ -77,15 +82,23 @@ class SolveResult:
 
 
 def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int = 30, tolerance: float = DEFAULT_TOLERANCE,
-                        progress: Progress | None = None, label: str = "") -> SolveResult:
-    """Minimise model.objective from z0 (module text). Never raises for a bad trial point: it is rejected."""
-    value_and_grad = jax.value_and_grad(model.objective)
+                        progress: Progress | None = None, label: str = "",
+                        on_accept: Callable[[np.ndarray], None] | None = None, hold: Sequence[str] = ()) -> SolveResult:
+    """Minimise model.objective from z0 (module text). Never raises for a bad trial point: it is rejected.
 
-    def evaluate(z):
-        phi, g = value_and_grad(jnp.asarray(z))
-        return float(phi), np.asarray(g, dtype=np.float64)
+    `on_accept(z)` runs after every accepted step (the first stage refreshes the correction there);
+    the objective and its gradient are then evaluated anew. Steps are projected onto the bounds
+    (quantities on a bound with the gradient pushing outward are held: the active set), and no
+    step moves a coordinate by more than 1 in log units or a quarter of its range.
+    """
+    evaluate = model.objective_and_gradient
 
-    z = np.asarray(z0, dtype=np.float64).copy()
+    lower = np.array([QUANTITIES[name].coordinate_bounds[0] for name in model.free])
+    upper = np.array([QUANTITIES[name].coordinate_bounds[1] for name in model.free])
+    largest_step = np.array([1.0 if QUANTITIES[name].solver_space == "log" else 0.25 * (QUANTITIES[name].bounds[1] - QUANTITIES[name].bounds[0])
+                             for name in model.free])
+    held = np.array([name in hold for name in model.free])
+    z = np.clip(np.asarray(z0, dtype=np.float64), lower, upper)
     phi, g = evaluate(z)
     if not (math.isfinite(phi) and np.all(np.isfinite(g))):
         raise FitError(f"the fit's objective is not finite at its start ({phi}); {model.multiple.last_error or 'check the samples'}")
@@ -97,21 +110,33 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
     converged = False
     steps = 0
     for steps in range(1, max_steps + 1):
-        decrement = 0.5 * float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
+        # Quantities on a bound that the gradient pushes outward are held there (the active set).
+        span = upper - lower
+        active = ((z <= lower + 1e-9 * span) & (g > 0)) | ((z >= upper - 1e-9 * span) & (g < 0)) | held
+        free = ~active
+        H_free, g_free = H[np.ix_(free, free)], g[free]
+        decrement = 0.5 * float(g_free @ np.linalg.lstsq(H_free, g_free, rcond=1e-12)[0]) if free.any() else 0.0
         if decrement < tolerance:
-            converged, message = True, f"converged: the Newton decrement {decrement:.2g} < {tolerance:g}"
+            converged = True
+            bound = [name for name, a, h in zip(model.free, active, held) if a and not h]
+            message = f"converged: the Newton decrement {decrement:.2g} < {tolerance:g}" + (f" (on a bound: {', '.join(bound)})" if bound else "")
             steps -= 1
             break
-        scale = np.maximum(np.diag(H), 1e-12 * max(np.diag(H).max(), 1e-300))
-        dz = np.linalg.solve(H + damping * np.diag(scale), -g)
-        predicted = -(g @ dz + 0.5 * dz @ H @ dz)
+        scale = np.maximum(np.diag(H_free), 1e-12 * max(np.diag(H_free).max(), 1e-300))
+        dz = np.zeros_like(z)
+        dz[free] = np.linalg.solve(H_free + damping * np.diag(scale), -g_free)
+        dz *= min(1.0, float(np.min(largest_step / np.maximum(np.abs(dz), 1e-300))))
+        step = np.clip(z + dz, lower, upper) - z
+        predicted = -(g @ step + 0.5 * step @ H @ step)
         try:
-            trial = float(model.objective(jnp.asarray(z + dz)))
+            trial = float(model.objective(jnp.asarray(z + step)))
         except Exception:  # an invalid atmosphere (a ParameterError inside the callback): reject
             trial = math.nan
         ratio = (phi - trial) / predicted if predicted > 0 else -1.0
         if math.isfinite(trial) and trial < phi:
-            z = z + dz
+            z = z + step
+            if on_accept is not None:
+                on_accept(z)
             phi, g = evaluate(z)
             J = model.jacobian(z)
             H = J.T @ J
@@ -154,6 +179,8 @@ class FitOutcome:
     history: list[float]
     exposure: list[Any]
     model_values_final: np.ndarray
+    model_values_initial: np.ndarray
+    history_stage: list[str]
     wall_s: float
     timings_s: dict[str, float]
     prior: dict[str, Any]
@@ -204,7 +231,8 @@ def _implausible(model: AccurateSkyModel, z) -> list[str]:
 
 
 def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, relative: bool = False, white_balance: bool = False,
-            prior: Prior = NO_PRIOR, coarse_sizes="small", jacobian_sizes="tiny", reference_sizes="bruneton", orders: int = 4,
+            prior: Prior = NO_PRIOR, coarse_sizes="tiny", jacobian_sizes="tiny", intermediate_sizes="small",
+            reference_sizes="bruneton", orders: int = 4,
             max_steps: int = 30, tolerance: float = DEFAULT_TOLERANCE, multi_start: bool = True,
             heldout=None, progress: Progress | None = None) -> FitOutcome:
     """Fit the free quantities to the samples (module text); `heldout` samples are predicted, never fitted."""
@@ -224,11 +252,27 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
     steps_total = 0
 
     tic = time.perf_counter()
-    model.refresh_jacobian_correction(model.z0)
-    rms_initial, _, _ = _rms(model, model.z0)
-    objective_initial = float(model.objective(jnp.asarray(model.z0)))
+
     # Stage 1: the coarse tables alone, from the initial atmosphere (and other starts if implausible).
-    first = levenberg_marquardt(model, model.z0, max_steps, tolerance, say, "coarse tables: ")
+    def follow(z):  # the first stage's correction follows the intermediate tables at every accepted step
+        if intermediate is not None:
+            model.refresh_correction(z, {"multiple": intermediate.forward_numpy(*[np.asarray(v) for v in model._values_tuple(jnp.asarray(z))])})
+        else:
+            model.refresh_jacobian_correction(z)
+
+    intermediate = None
+    from atmos_warp.tables import table_sizes
+
+    if intermediate_sizes is not None and table_sizes(coarse_sizes).scattering_texels < table_sizes(intermediate_sizes).scattering_texels \
+            < table_sizes(reference_sizes).scattering_texels:
+        from .model import WarpSkyRadiance
+
+        intermediate = WarpSkyRadiance(model.initial, model.quantities.touched_keys, model.sky.geometry, intermediate_sizes,
+                                       orders, lookup="multiple")
+    follow(model.z0)
+    rms_initial, colours_initial, _ = _rms(model, model.z0)
+    objective_initial = float(model.objective(jnp.asarray(model.z0)))
+    first = _first_stage(model, model.z0, max_steps, tolerance, say, "first stage", follow)
     starts = [{"start": "initial", "objective": first.objective, "converged": first.converged,
                "quantities": {k: float(v) for k, v in model.free_values(jnp.asarray(first.z)).items()}}]
     if multi_start and _implausible(model, first.z):
@@ -237,8 +281,8 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
             if not any(key in model.free for key in start):
                 continue
             z_start = _with_start(model, start)
-            model.refresh_jacobian_correction(z_start)
-            result = levenberg_marquardt(model, z_start, max_steps, tolerance, say, f"start {name}: ")
+            follow(z_start)
+            result = _first_stage(model, z_start, max_steps, tolerance, say, f"start {name}", follow)
             starts.append({"start": name, "objective": result.objective, "converged": result.converged,
                            "quantities": {k: float(v) for k, v in model.free_values(jnp.asarray(result.z)).items()}})
             steps_total += result.steps
@@ -246,18 +290,21 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                 first = result
     steps_total += first.steps
     history += first.history
-    stages.append({"correction": "none (coarse tables)", "steps": first.steps, "objective": first.objective, "converged": first.converged})
+    history_stage = ["coarse"] * len(first.history)
+    stages.append({"correction": f"{intermediate_sizes} tables at every step", "steps": first.steps, "objective": first.objective, "converged": first.converged})
     timings["coarse_stage_s"] = time.perf_counter() - tic
 
     z = first.z
     last = first
     reference = None
+    previous = None
     converged = False
     for refresh in range(1, MAX_REFRESHES + 1):
         tic = time.perf_counter()
         say(f"refresh {refresh}: {model.reference_sizes} tables at the current answer")
         reference = model.reference_evaluation(z)
-        model.refresh_correction(z, reference)
+        model.refresh_correction(z, reference, previous)
+        previous = (np.asarray(z).copy(), model.correction.copy())
         model.sigma = _noise_level(model, z)
         last = levenberg_marquardt(model, z, max_steps, tolerance, say, f"refresh {refresh}: ")
         _, sd_z = _posterior(model, last.z)
@@ -267,6 +314,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                        "seconds": time.perf_counter() - tic})
         steps_total += last.steps
         history += last.history
+        history_stage += [f"refresh {refresh}"] * len(last.history)
         z = last.z
         if move < MOVE_TOLERANCE and last.converged:
             converged = True
@@ -282,7 +330,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         heldout_geometry = sky_coordinates(model.initial, heldout_obs.altitude_m, np.radians(heldout_obs.view_zenith_deg),
                                            np.radians(heldout_obs.sun_zenith_deg), np.radians(heldout_obs.azimuth_deg))
     reference = model.reference_evaluation(z, heldout_geometry)
-    model.refresh_correction(z, reference)
+    model.refresh_correction(z, reference, previous)
     agreement = model.agreement_with_reference_tables(z, reference)
     timings["final_reference_s"] = time.perf_counter() - tic
     covariance, sd_z = _posterior(model, z)
@@ -293,7 +341,8 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         f"not converged: {'the last solve ' + last.message if not last.converged else 'the answer still moved by more than ' + str(MOVE_TOLERANCE) + ' sd after ' + str(MAX_REFRESHES) + ' refreshes'}")
     heldout_report = None
     if heldout is not None:
-        heldout_report = _heldout_errors(model, heldout_obs, reference["extra_total"], exposure)
+        predicted = model.radiance_elsewhere(z, heldout_geometry, reference["extra_multiple"])
+        heldout_report = _heldout_errors(model, heldout_obs, predicted, exposure)
     return FitOutcome(
         parameters=model.parameters(z), free=model.free, quantities=outcome_quantities,
         initial_quantities={name: model.quantities.initial[name] for name in model.free},
@@ -301,12 +350,30 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         objective_initial=objective_initial, objective_final=float(model.objective(jnp.asarray(z))),
         rel_rms_initial=rms_initial, rel_rms_final=rms_final, sigma=model.sigma, agreement=agreement, stages=stages,
         starts=starts, history=history, exposure=np.asarray(exposure).tolist(), model_values_final=colours,
+        model_values_initial=colours_initial, history_stage=history_stage,
         wall_s=time.perf_counter() - wall, timings_s={**timings, "reference_precompute_s": model.reference_seconds},
-        prior=prior.describe(), settings={"coarse_sizes": str(coarse_sizes), "jacobian_sizes": str(jacobian_sizes),
+        prior=prior.describe(), settings={"coarse_sizes": str(coarse_sizes), "intermediate_sizes": str(intermediate_sizes), "jacobian_sizes": str(jacobian_sizes),
                                           "reference_sizes": str(reference_sizes), "orders": orders, "relative": relative,
                                           "white_balance": white_balance, "tolerance": tolerance},
         heldout=heldout_report,
     )
+
+
+def _first_stage(model, z0, max_steps, tolerance, say, label, follow) -> SolveResult:
+    """Amounts first (AOD, g, albedo with the profile and spectral-shape quantities held), then everything.
+
+    Measured on noise-free skies of the model itself: from Bruneton's Earth, all 7 default
+    quantities at once run to a local optimum on the bounds (H_M 100 m, H_R 16 km, SSA 0.13);
+    freeing the shape quantities once the amounts fit recovers the truth to 0.2 %.
+    """
+    held = tuple(name for name in SHAPE_QUANTITIES if name in model.free)
+    if not held or len(held) == len(model.free):
+        return levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label}: ", on_accept=follow)
+    amounts = levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label} (amounts): ", on_accept=follow, hold=held)
+    result = levenberg_marquardt(model, amounts.z, max_steps, tolerance, say, f"{label}: ", on_accept=follow)
+    result.steps += amounts.steps
+    result.history = amounts.history + result.history
+    return result
 
 
 def _uncertainties(model: AccurateSkyModel, z, covariance) -> tuple[dict[str, float], dict[str, dict[str, Any]]]:
@@ -330,7 +397,8 @@ def _uncertainties(model: AccurateSkyModel, z, covariance) -> tuple[dict[str, fl
 
 
 def _heldout_errors(model: AccurateSkyModel, observations, radiance: np.ndarray, exposure: np.ndarray) -> dict[str, Any]:
-    """Relative RMS per channel of the fitted atmosphere on held-out samples (reference tables).
+    """Relative RMS per channel of the fitted atmosphere on held-out samples (the fit's model: exact single
+    scattering and the reference tables' higher orders, `AccurateSkyModel.radiance_elsewhere`).
 
     For relative data the held-out samples get their own closed-form exposure per group (and white
     balance), the one thing solved on them; absolute data are predicted as they are.

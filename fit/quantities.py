@@ -18,9 +18,10 @@ integral of exp(-h / H) through the atmosphere):
 
 A quantity held fixed keeps the value the initial parameters imply (`quantities_of`, which
 projects them onto these forms: the aerosol spectrum onto a power law through its 550 nm
-value). The solver works in unconstrained coordinates z (`Quantity.value_of` /
-`Quantity.coordinate_of`), logistic in the value or its log between the hard bounds, so it
-cannot leave them.
+value). The solver works in coordinates u (`Quantity.value_of` / `Quantity.coordinate_of`):
+the log of positive quantities, the value of the others, and projects every step onto the hard
+bounds, so it cannot leave them (a saturating map such as a logistic would trap a quantity that
+comes near a bound: its derivative vanishes there).
 
 The priors (`Prior`): each range is a 95 % interval (mean +- 2 sd) of a Gaussian in the
 prior's space (the log of positive quantities, the logit of albedos); a prior file
@@ -35,14 +36,19 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from atmos_warp.errors import InputFileError, OptionError
 from atmos_warp.parameters import AtmosphereParameters, earth
 
-jax.config.update("jax_enable_x64", True)
+
+def _jax():
+    """JAX, imported on first use (the CLI's parser reads this registry without it), in 64-bit mode."""
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    return jax, jnp
 
 STANDARD_PRESSURE_PA = 101325.0
 MOLECULES_PER_M2_PER_DU = 2.687e20
@@ -58,33 +64,37 @@ class Quantity:
     name: str
     unit: str
     bounds: tuple[float, float]
-    space: str  # "linear", "log" or "logit": the transform's and the prior's space
+    space: str  # "linear", "log" or "logit": the prior's space (and the solver's for "log")
     clear_sky_range: tuple[float, float]
     source: str
     description: str
 
     def _space(self, value):
+        _, jnp = _jax()
         if self.space == "log":
             return jnp.log(value)
         if self.space == "logit":
             return jnp.log(value) - jnp.log1p(-value)
         return value
 
-    def value_of(self, z):
-        """The value at the unconstrained coordinate z: logistic between the bounds (of the log for 'log')."""
-        low, high = self.bounds
-        if self.space == "log":
-            value = jnp.exp(math.log(low) + (math.log(high) - math.log(low)) * jax.nn.sigmoid(z))
-        else:
-            value = low + (high - low) * jax.nn.sigmoid(z)
-        return jnp.clip(value, low, high)  # exp and log round a hair past the bounds
+    @property
+    def solver_space(self) -> str:
+        """The solver's coordinate: the log of a 'log' quantity, the value itself otherwise."""
+        return "log" if self.space == "log" else "linear"
+
+    def value_of(self, u):
+        """The value at the solver coordinate u (`solver_space`)."""
+        _, jnp = _jax()
+        return jnp.exp(u) if self.solver_space == "log" else u
 
     def coordinate_of(self, value: float) -> float:
+        return math.log(value) if self.solver_space == "log" else float(value)
+
+    @property
+    def coordinate_bounds(self) -> tuple[float, float]:
+        """The hard bounds in the solver's coordinate; the solver projects its steps onto them."""
         low, high = self.bounds
-        if self.space == "log":
-            low, high, value = math.log(low), math.log(high), math.log(value)
-        fraction = min(max((value - low) / (high - low), 1e-9), 1.0 - 1e-9)
-        return math.log(fraction) - math.log1p(-fraction)
+        return (math.log(low), math.log(high)) if self.solver_space == "log" else (low, high)
 
     def prior_mean_and_sd(self, value_range: tuple[float, float] | None = None) -> tuple[float, float]:
         """Mean and standard deviation, in the prior's space, of the Gaussian whose 95 % interval is the range."""
@@ -108,7 +118,7 @@ QUANTITIES: dict[str, Quantity] = {q.name: q for q in (
     _q("angstrom_exponent", "1", (-1.0, 4.0), "linear", (0.0, 2.2),
        "AERONET (Eck et al. 1999): dust and sea salt 0-0.5, continental 1-1.5, smoke and urban up to 2.2",
        "alpha of tau_M(lambda) = AOD_550 (lambda / 550 nm)^-alpha"),
-    _q("aerosol_single_scattering_albedo", "1", (0.05, 1.0), "logit", (0.8, 0.99),
+    _q("aerosol_single_scattering_albedo", "1", (0.05, 1.0), "linear", (0.8, 0.99),
        "AERONET retrievals at 550 nm (Dubovik et al. 2002): 0.85-0.98; soot-rich smoke down to 0.8",
        "scattering / extinction of the aerosols"),
     _q("mie_phase_g", "1", (-0.99, 0.99), "linear", (0.6, 0.8),
@@ -172,6 +182,7 @@ def parse_free(names: str | Sequence[str]) -> tuple[str, ...]:
 
 
 def _column_factor(scale_height, thickness: float):
+    _, jnp = _jax()
     return scale_height * (1.0 - jnp.exp(-thickness / scale_height))
 
 
@@ -201,10 +212,11 @@ class QuantityMap:
         from atmos_warp.parameters import DIFFERENTIABLE_KEYS
         self.touched_keys = tuple(key for key in DIFFERENTIABLE_KEYS if key in keys)
 
-    def kernel_values(self, free_values: Mapping[str, Any]) -> dict[str, jax.Array]:
+    def kernel_values(self, free_values: Mapping[str, Any]) -> dict[str, Any]:
+        _, jnp = _jax()
         q = {name: jnp.asarray(free_values[name]) if name in free_values else jnp.asarray(value)
              for name, value in self.initial.items()}
-        out: dict[str, jax.Array] = {}
+        out: dict[str, Any] = {}
         touched = set(self.touched_keys)
         if "mie_extinction_per_m" in touched:
             depth = q["aerosol_optical_depth_550nm"] * (self.wavelengths / REFERENCE_WAVELENGTH_NM) ** (-q["angstrom_exponent"])

@@ -439,3 +439,89 @@ def _photo_panels(figure, grid, row: int, result, samples, view: PhotoView, obse
     axes.set_title(difference_title, fontsize=9)
     axes.axis("off")
     figure.colorbar(shown, ax=axes, fraction=0.046, pad=0.04)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reports of fit/least_squares.py's fits (the quantities of fit/quantities.py)
+
+
+def outcome_report(outcome, samples) -> dict[str, Any]:
+    """The report of a `fit.least_squares.FitOutcome` as a JSON-ready dict.
+
+    Per free quantity: the initial and fitted value, its unit, standard error, clear-sky range
+    and whether it lies inside, and what determined it (data or prior, by the ratio of the
+    posterior to the prior standard deviation).
+    """
+    from .quantities import QUANTITIES, quantities_of
+
+    quantities = {}
+    for name in outcome.free:
+        q = QUANTITIES[name]
+        value = outcome.quantities[name]
+        low, high = q.clear_sky_range
+        quantities[name] = {
+            "value": value, "unit": q.unit, "initial": outcome.initial_quantities[name], "std_error": outcome.std_errors[name],
+            "clear_sky_range": [low, high], "inside_clear_sky_range": bool(low <= value <= high), "range_source": q.source,
+            "determined_by": outcome.determined_by[name]["by"],
+            "posterior_over_prior_sd": outcome.determined_by[name]["posterior_over_prior_sd"],
+        }
+    return {
+        "format": "atmos-warp fit report (quantities)",
+        "converged": bool(outcome.converged),
+        "message": outcome.message,
+        "quantities": quantities,
+        "all_quantities_of_the_fitted_atmosphere": quantities_of(outcome.parameters),
+        "rel_rms_initial": outcome.rel_rms_initial,
+        "rel_rms_final": outcome.rel_rms_final,
+        "heldout": outcome.heldout,
+        "objective_initial": outcome.objective_initial,
+        "objective_final": outcome.objective_final,
+        "objective_definition": "Phi = |F|^2 / 2, F = [sqrt(w) f(r) / sigma ; prior z-scores], f^2 = soft-L1(r), r = log(model / observed) after the exposure",
+        "noise_sigma": outcome.sigma,
+        "model_agreement_with_reference_tables": outcome.agreement,
+        "stages": outcome.stages,
+        "starts": outcome.starts,
+        "steps": outcome.steps,
+        "exposure": outcome.exposure,
+        "prior": outcome.prior,
+        "settings": outcome.settings,
+        "channels": list(samples.channels),
+        "model_wavelengths_nm": list(outcome.parameters.wavelengths_nm),
+        "n_samples": int(len(samples.view_zenith_deg)),
+        "wall_s": outcome.wall_s,
+        "timings_s": outcome.timings_s,
+        "history": outcome.history,
+        "history_stage": outcome.history_stage,
+    }
+
+
+def write_outcome_outputs(output_json_path, outcome, samples, photo=None) -> dict[str, Path]:
+    """Parameters, report and the two pictures of a `FitOutcome` (the same files as `write_fit_outputs`)."""
+    import types
+
+    paths = output_paths(output_json_path)
+    report = outcome_report(outcome, samples)
+    report["outputs"] = {name: path.name for name, path in paths.items()}
+    groups = [int(g) for g in np.unique(np.asarray(samples.group))]
+    view = types.SimpleNamespace(
+        parameters=outcome.parameters, history=outcome.history, history_stage=outcome.history_stage, converged=outcome.converged,
+        model_values_final=outcome.model_values_final, model_values_initial=outcome.model_values_initial,
+        rel_rms_final=outcome.rel_rms_final, sizes=outcome.settings["reference_sizes"], orders=outcome.settings["orders"],
+        coarse_sizes=outcome.settings["coarse_sizes"], loss_initial=outcome.objective_initial, loss_final=outcome.objective_final,
+        wall_s=outcome.wall_s,
+        exposure_final=[row if outcome.settings["white_balance"] else row[0] for row in outcome.exposure], group_ids=groups,
+    )
+    figures = {"convergence": plot_convergence(view), "residual": plot_residuals(view, samples, _photo_views(photo))}
+    outcome.parameters.save(paths["parameters"])
+    write_text_atomic(paths["report"], json.dumps(_json_safe(report), indent=2) + "\n")
+    for name, figure in figures.items():
+        _save_figure(figure, paths[name])
+    return paths
+
+
+def outcome_summary_line(outcome) -> str:
+    """One line: what the data and what the prior determined."""
+    by: dict[str, list[str]] = {}
+    for name in outcome.free:
+        by.setdefault(outcome.determined_by[name]["by"], []).append(name)
+    return "; ".join(f"determined by {kind}: {', '.join(names)}" for kind, names in by.items())

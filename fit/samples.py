@@ -235,6 +235,48 @@ def concatenate(parts: Sequence[SkySamples]) -> SkySamples:
     )
 
 
+def subset(samples: SkySamples, keep) -> SkySamples:
+    """The samples where `keep` (a boolean mask or indices) holds, groups unchanged."""
+    keep = np.asarray(keep)
+    return SkySamples(
+        view_zenith_deg=samples.view_zenith_deg[keep], azimuth_deg=samples.azimuth_deg[keep],
+        sun_zenith_deg=samples.sun_zenith_deg[keep], altitude_m=samples.altitude_m[keep], weight=samples.weight[keep],
+        values=samples.values[keep], channels=samples.channels, group=samples.group[keep],
+    )
+
+
+def split_holdout(samples: SkySamples, groups=None, fraction: float | None = None, seed: int = 0) -> tuple[SkySamples, SkySamples]:
+    """(samples to fit, samples held out): whole groups (`groups`, one number or several), or a random
+    `fraction` of each group.
+
+    OptionError when the hold-out is empty or is everything, naming the option.
+    """
+    sample_groups = np.asarray(samples.group)
+    if groups is not None:
+        wanted = [int(groups)] if np.isscalar(groups) else [int(g) for g in groups]
+        present = ", ".join(str(g) for g in np.unique(sample_groups))
+        label = ",".join(str(g) for g in wanted)
+        missing = [g for g in wanted if not np.any(sample_groups == g)]
+        if missing:
+            raise OptionError(f"--holdout-group {label}: no sample is in group {missing[0]}; the groups are {present}")
+        held = np.isin(sample_groups, wanted)
+        if held.all():
+            raise OptionError(f"--holdout-group {label}: that is every sample (groups: {present}); nothing would be left to fit")
+    else:
+        if fraction is None or not (0.0 < float(fraction) < 1.0):
+            raise OptionError(f"--holdout-fraction {fraction}: out of range; valid range is (0, 1)")
+        rng = np.random.default_rng(seed)
+        held = np.zeros(sample_groups.size, dtype=bool)
+        for g in np.unique(sample_groups):
+            members = np.flatnonzero(sample_groups == g)
+            count = int(round(float(fraction) * members.size))
+            held[rng.choice(members, size=count, replace=False)] = True
+        if not held.any() or held.all():
+            raise OptionError(f"--holdout-fraction {fraction}: holds out {int(held.sum())} of {held.size} samples; "
+                              f"nothing would be {'held out' if not held.any() else 'left to fit'}")
+    return subset(samples, ~held), subset(samples, held)
+
+
 # ----------------------------------------------------------------------------------------------
 # CSV
 

@@ -68,7 +68,7 @@ def test_the_fit_recovers_an_atmosphere_unlike_the_start_from_its_own_model():
     z_truth = jnp.asarray([QUANTITIES[name].coordinate_of(truth[name]) for name in FREE])
     observed = np.asarray(generator.radiance(z_truth))
     samples = spectral_samples(observed, view, azimuth, sun, base.wavelengths_nm)
-    outcome = fit_sky(samples, base, FREE, coarse_sizes="tiny", jacobian_sizes="tiny", reference_sizes="tiny")
+    outcome = fit_sky(samples, base, FREE, coarse_sizes="tiny", jacobian_sizes="tiny", intermediate_sizes="tiny", reference_sizes="tiny")
     assert outcome.converged, outcome.message
     for name, value in truth.items():
         assert outcome.quantities[name] == pytest.approx(value, rel=2e-3), name

@@ -231,10 +231,63 @@ def test_fit_evaluate_prints_loss_and_gradient_as_json(capsys, tmp_path):
         "view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n"
         "30,0,40,0.01,0.02,0.04\n60,90,40,0.012,0.025,0.045\n80,180,40,0.02,0.03,0.04\n"
     )
-    code = main(["fit", str(samples), "--evaluate", "--table-size", "tiny", "--free", "rayleigh_scale_height_m,mie_phase_g"])
+    code = main(["fit", str(samples), "--evaluate", "--coarse-size", "tiny", "--free", "rayleigh_scale_height_m,mie_phase_g"])
     out = capsys.readouterr().out
     assert code == 0
     report = json.loads(out)
-    assert report["loss"] > 0
+    assert report["objective"] > 0
     assert set(report["gradient"]) == {"rayleigh_scale_height_m", "mie_phase_g"}
     assert all(np.isfinite(v) for v in report["gradient"].values())
+
+
+def test_fit_refuses_bad_quantities_priors_and_holdouts_before_any_work(capsys, tmp_path):
+    samples = tmp_path / "s.csv"
+    samples.write_text(
+        "view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n"
+        "30,0,40,0.01,0.02,0.04\n60,90,40,0.012,0.025,0.045\n80,180,40,0.02,0.03,0.04\n"
+    )
+    before = samples.read_bytes()
+    out = tmp_path / "f.json"
+    assert_user_error(*run_cli(capsys, "fit", samples, "--free", "mie_scattering_per_m", "-o", out), "--free", "mie_scattering_per_m", "aerosol_optical_depth_550nm")
+    unknown = tmp_path / "unknown.json"
+    unknown.write_text('{"aerosol_depth": [0.05, 0.2]}')
+    assert_user_error(*run_cli(capsys, "fit", samples, "--prior", unknown, "-o", out), "unknown.json", "aerosol_depth")
+    inverted = tmp_path / "inverted.json"
+    inverted.write_text('{"mie_phase_g": [0.8, 0.6]}')
+    assert_user_error(*run_cli(capsys, "fit", samples, "--prior", inverted, "-o", out), "inverted.json", "mie_phase_g", "inverted")
+    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-group", "3", "-o", out), "--holdout-group 3", "no sample")
+    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-group", "0", "-o", out), "--holdout-group 0", "every sample")
+    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-fraction", "1.5", "-o", out), "--holdout-fraction", "(0, 1)")
+    assert not list(tmp_path.glob("f*"))
+    assert samples.read_bytes() == before
+
+
+def test_validate_refuses_samples_at_other_wavelengths_and_writes_nothing(capsys, tmp_path, params_file):
+    samples = tmp_path / "s.csv"
+    samples.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,L_500\n30,0,40,0.01\n60,90,40,0.012\n")
+    out = tmp_path / "v.json"
+    assert_user_error(*run_cli(capsys, "validate", params_file, samples, "--table-size", "tiny", "-o", out), "500 nm", "680")
+    assert_user_error(*run_cli(capsys, "validate", params_file, samples, "-o", tmp_path / "v.txt"), "v.txt", ".json")
+    assert not list(tmp_path.glob("v.*"))
+
+
+def test_validate_reports_the_error_of_a_fitted_atmosphere_on_samples(capsys, tmp_path, params_file, monkeypatch):
+    monkeypatch.setenv("ATMOS_WARP_CACHE", str(tmp_path / "cache"))
+    from atmos_warp.lookups import TableLookup
+    from atmos_warp.precompute import precompute_tables
+
+    view = np.array([10.0, 40.0, 70.0, 85.0])
+    lookup = TableLookup(precompute_tables(earth(), "tiny", 4))
+    radiance, _ = lookup.sky_radiance(0.0, np.radians(view), np.radians(50.0), np.radians([0.0, 60.0, 120.0, 180.0]))
+    rows = "".join(f"{v},{a},50,{float(r[0])!r},{float(r[1])!r},{float(r[2])!r}\n" for v, a, r in zip(view, [0, 60, 120, 180], radiance * 1.1))
+    samples = tmp_path / "s.csv"
+    samples.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n" + rows)
+    out = tmp_path / "v.json"
+    assert main(["validate", str(params_file), str(samples), "--table-size", "tiny", "-o", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["n_samples"] == 4
+    for value in report["rel_rms"].values():
+        assert value == pytest.approx(1 - 1 / 1.1, abs=1e-4)  # model / observed = 1 / 1.1
+    assert out.with_suffix(".png").stat().st_size > 1000
+    assert main(["validate", str(params_file), str(samples), "--relative", "--table-size", "tiny", "-o", str(out)]) == 0
+    assert max(json.loads(out.read_text())["rel_rms"].values()) < 1e-4

@@ -40,13 +40,13 @@ def test_aerosol_optical_depth_and_angstrom_exponent_map_onto_the_vertical_optic
         assert back[name] == pytest.approx(value, rel=1e-9), name
 
 
-def test_the_solver_coordinates_never_leave_the_bounds():
+def test_solver_coordinates_round_trip_and_bound_the_values():
     for q in QUANTITIES.values():
-        for z in (-800.0, -30.0, 0.0, 30.0, 800.0):
-            value = float(q.value_of(z))
-            assert q.bounds[0] <= value <= q.bounds[1], (q.name, z, value)
-        middle = math.sqrt(q.bounds[0] * q.bounds[1]) if q.space == "log" else 0.5 * sum(q.clear_sky_range)
-        assert float(q.value_of(q.coordinate_of(middle))) == pytest.approx(middle, rel=1e-9)
+        low, high = q.coordinate_bounds
+        assert float(q.value_of(low)) == pytest.approx(q.bounds[0], rel=1e-12)
+        assert float(q.value_of(high)) == pytest.approx(q.bounds[1], rel=1e-12)
+        middle = 0.5 * sum(q.clear_sky_range)
+        assert float(q.value_of(q.coordinate_of(middle))) == pytest.approx(middle, rel=1e-12)
 
 
 def test_every_clear_sky_range_lies_inside_its_bounds_and_is_the_prior_95_percent_interval():

@@ -1,0 +1,80 @@
+"""`atmos-warp fit` and `validate` as a user runs them, on tiny tables (the new quantities, priors, hold-outs)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from atmos_warp.cli import main
+from atmos_warp.parameters import AtmosphereParameters, earth
+from fit.cli import evaluate_objective
+from fit.quantities import EARTH_PRIOR, QuantityMap
+from fit.samples import SkySamples, write_samples_csv
+
+FREE = ("aerosol_optical_depth_550nm", "mie_phase_g", "ground_albedo")
+
+
+def samples_of(parameters, n=60, seed=5, groups=2):
+    """Noise-free samples of the fit's own model on tiny tables (exact single scattering + tiny higher orders)."""
+    import jax.numpy as jnp
+
+    from fit.accurate_model import AccurateSkyModel
+
+    rng = np.random.default_rng(seed)
+    view, azimuth = rng.uniform(0, 85, n), rng.uniform(0, 180, n)
+    sun = np.repeat([35.0, 70.0][:groups], n // groups)
+    channels = tuple(f"L_{w:g}" for w in parameters.wavelengths_nm)
+    placeholder = SkySamples(view, azimuth, sun, np.zeros(n), np.ones(n), np.ones((n, 3)), channels, np.zeros(n, int))
+    model = AccurateSkyModel(placeholder, parameters, ("mie_phase_g",), coarse_sizes="tiny")
+    radiance = np.asarray(model.radiance(jnp.asarray(model.z0)))
+    return SkySamples(view, azimuth, sun, np.zeros(n), np.ones(n), radiance, channels, np.repeat(np.arange(groups), n // groups))
+
+
+def test_fit_writes_the_atmosphere_report_and_pictures_and_predicts_a_held_out_scan(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("ATMOS_WARP_CACHE", str(tmp_path / "cache"))
+    truth = QuantityMap(earth(), FREE).parameters({"aerosol_optical_depth_550nm": 0.12, "mie_phase_g": 0.75, "ground_albedo": 0.2})
+    csv = tmp_path / "samples.csv"
+    write_samples_csv(csv, samples_of(truth))
+    out = tmp_path / "fitted.json"
+    code = main(["fit", str(csv), "--free", ",".join(FREE), "--table-size", "tiny", "--coarse-size", "tiny",
+                 "--holdout-group", "1", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "converged" in err and "determined by" in err and "held out (30 samples)" in err
+    report = json.loads((tmp_path / "fitted.report.json").read_text())
+    for name in FREE:
+        entry = report["quantities"][name]
+        assert entry["determined_by"] in ("data", "prior", "data and prior") and entry["std_error"] > 0
+    assert report["quantities"]["aerosol_optical_depth_550nm"]["value"] == pytest.approx(0.12, rel=0.05)
+    assert max(report["heldout"]["rel_rms"].values()) < 0.02
+    assert report["prior"]["mie_phase_g"]["range_95pct"] == [0.6, 0.8]
+    for name in ("convergence", "residual"):
+        assert (tmp_path / f"fitted.{name}.png").stat().st_size > 1000
+    fitted = AtmosphereParameters.load(out)
+    # validate the written atmosphere, as a user would, on samples of the true atmosphere's tiny tables
+    from atmos_warp.lookups import TableLookup
+    from atmos_warp.precompute import precompute_tables
+
+    other = samples_of(truth, seed=9, groups=1)
+    radiance, _ = TableLookup(precompute_tables(truth, "tiny", 4)).sky_radiance(
+        0.0, np.radians(other.view_zenith_deg), np.radians(other.sun_zenith_deg), np.radians(other.azimuth_deg))
+    held = tmp_path / "held.csv"
+    write_samples_csv(held, SkySamples(other.view_zenith_deg, other.azimuth_deg, other.sun_zenith_deg, other.altitude_m,
+                                       other.weight, radiance, other.channels, other.group))
+    assert main(["validate", str(out), str(held), "--table-size", "tiny", "-o", str(tmp_path / "v.json")]) == 0
+    assert max(json.loads((tmp_path / "v.json").read_text())["rel_rms"].values()) < 0.02
+    assert fitted.mie_phase_g == pytest.approx(0.75, abs=0.02)
+
+
+def test_evaluate_gradients_per_unit_match_central_differences_of_the_objective_in_float64():
+    base = earth()
+    samples = samples_of(QuantityMap(base, FREE).parameters({"aerosol_optical_depth_550nm": 0.1}), n=20)
+    options = dict(relative=False, white_balance=False, prior=EARTH_PRIOR, coarse_sizes="tiny", reference_sizes="tiny", orders=2,
+                   precision="float64")
+    result = evaluate_objective(samples, base, FREE, **options)
+    quantities = QuantityMap(base, FREE).initial
+    for name in FREE:
+        h = 1e-4 * abs(quantities[name])
+        shifted = [QuantityMap(base, FREE).parameters({name: quantities[name] + sign * h}) for sign in (1, -1)]
+        plus, minus = (evaluate_objective(samples, p, FREE, **options)["objective"] for p in shifted)
+        assert result["gradient"][name] == pytest.approx((plus - minus) / (2 * h), rel=1e-3), name
