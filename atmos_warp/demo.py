@@ -94,15 +94,13 @@ def run_demo(
     output: Path,
     photo: Path = BUNDLED_PHOTO,
     table_size: str = "bruneton",
-    fit_size: str = "tiny",
+    fit_size: str = "small",
     quiet: bool = False,
     n_samples: int = 500,
 ) -> Path:
     from fit.photo import photo_to_samples, save_mask_png
-    from fit.least_squares import fit_sky
-    from fit.quantities import DEFAULT_FREE, EARTH_PRIOR
-    from fit.report import write_outcome_outputs
-    from fit.samples import split_holdout
+    from fit.report import write_fit_outputs
+    from fit.solve import fit_atmosphere
     from render.cameras import Camera
     from render.image import render_image, render_single_vs_multiple, write_render
     from render.image_io import auto_exposure, read_image, tonemap_to_srgb8, write_png
@@ -124,31 +122,24 @@ def run_demo(
         height, width = image.rgb.shape[:2]
         camera = Camera("equirect", width, height)
         samples = photo_to_samples(image, camera, n_samples=n_samples, photo_name=str(photo))
+        save_mask_png(output / "mask.png", samples, image.rgb)
         watch.say(
             f"sun found at zenith {samples.sun_zenith_deg:.2f} deg, azimuth {samples.sun_azimuth_deg:.2f} deg; "
             f"{int(samples.sky_mask.sum())} sky pixels; {len(samples.samples)} samples"
         )
 
     with watch.stage("fit the atmosphere"):
-        # A fifth of the sky samples is held out: the fitted atmosphere's error on them is the
-        # number that says whether it describes this sky, not just the samples it was fitted to.
-        fitted_samples, heldout = split_holdout(samples.samples, fraction=0.2)
-        fitted = fit_sky(
-            fitted_samples,
+        fitted = fit_atmosphere(
+            samples.samples,
             earth(),
-            DEFAULT_FREE,
             relative=True,
             # A photo's white balance is unknown too: a gain per channel, beside the exposure.
             white_balance=True,
-            prior=EARTH_PRIOR,
-            coarse_sizes=fit_size,
-            reference_sizes=table_size,
-            heldout=heldout,
-            progress=None if quiet else (lambda message: watch.say(f"fit {message}")),
+            sizes=fit_size,
+            progress=None if quiet else (lambda step, loss, seconds: watch.say(f"fit step {step}: loss {loss:.6g} ({seconds:.1f} s)")),
         )
-        write_outcome_outputs(output / "fitted.json", fitted, fitted_samples, photo=(samples, image, camera))
-        save_mask_png(output / "mask.png", samples, image.rgb)
-        watch.say(f"fit: {'converged' if fitted.converged else 'NOT converged'} in {fitted.steps} steps; {fitted.message}")
+        write_fit_outputs(output / "fitted.json", fitted, samples.samples, photo=(samples, image, camera))
+        watch.say(f"fit: loss {fitted.loss_initial:.4g} -> {fitted.loss_final:.4g} in {fitted.steps} steps; {fitted.message}")
 
     with watch.stage("precompute full-size tables (fitted, single scattering, Earth defaults)"):
         fitted_tables = cached_tables(fitted.parameters, table_size, 4, progress=progress)
@@ -161,7 +152,7 @@ def run_demo(
     with watch.stage("render"):
         # The fitted sky with the photo's camera, scaled by the fitted exposure: directly comparable.
         # The fitted exposure of the photo: one scale, or a gain per channel (white balance).
-        exposure = np.atleast_1d(np.asarray(fitted.exposure[0], dtype=float))
+        exposure = np.atleast_1d(np.asarray(fitted.exposure_final[0], dtype=float)) if fitted.exposure_final else np.ones(1)
         model = render_image(fitted_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
         defaults = render_image(earth_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
         photo_rgb = np.nan_to_num(image.rgb, nan=0.0, posinf=0.0, neginf=0.0)
@@ -189,17 +180,6 @@ def run_demo(
         write_render(output / "fitted_sky.exr", model)
         write_render(output / "earth_default_sky.exr", defaults)
         pictures["fitted_sky.png"] = "The fitted atmosphere as an HDR panorama (EXR beside it), sea with sky reflection and sun glint."
-
-        # The fitted atmosphere where it was not fitted: at noon (sun 30 deg from the zenith), beside the Earth defaults.
-        noon_camera = Camera("pinhole", 640, 360, fov_deg=90.0, yaw_deg=samples.sun_azimuth_deg + 180.0, pitch_deg=20.0)
-        noon = [render_image(tables, noon_camera, sun_zenith_rad=math.radians(30.0), sun_azimuth_rad=sun_azimuth,
-                             camera_altitude_m=2.0, ground="water") for tables in (fitted_tables, earth_tables)]
-        noon_exposure = auto_exposure(noon[1].rgb)
-        write_png(output / "noon_fitted_vs_earth.png", _side_by_side([tonemap_to_srgb8(picture.rgb, noon_exposure) for picture in noon]))
-        pictures["noon_fitted_vs_earth.png"] = (
-            "The fitted atmosphere at noon (sun 30 deg from the zenith, looking away from it; left) beside the Earth defaults "
-            "(right), same exposure: what the fit predicts for another time of day."
-        )
 
         orbit_camera = Camera("pinhole", 960, 540, fov_deg=50.0, yaw_deg=0.0, pitch_deg=-90.0)
         radius = fitted.parameters.bottom_radius_m
@@ -242,28 +222,31 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
         return html.escape(str(value))
 
     rows = []
-    for name, entry in report.get("quantities", {}).items():
-        inside = "yes" if entry["inside_clear_sky_range"] else "<b>no</b>"
-        low, high = entry["clear_sky_range"]
+    fitted = report.get("fitted_values", {})
+    initial = report.get("initial_values", {})
+    errors = report.get("std_error", {})
+    plausibility = report.get("plausibility", {})
+
+    def earth_range(key: str) -> str:
+        entry = plausibility.get(key.split("[", 1)[0])  # 'ground_albedo[*]' -> 'ground_albedo'
+        if entry is None:
+            return ""
+        low, high = entry["earth_range"]
+        verdict = "yes" if entry["plausible"] else "<b>no</b>"
+        return f"{verdict} ({low:g} to {high:g})"
+
+    for key in report.get("free", []):
         rows.append(
-            f"<tr><td>{html.escape(name)}</td><td>{cell(entry['initial'])}</td><td>{cell(entry['value'])}</td>"
-            f"<td>{cell(entry['std_error'])}</td><td>{inside} ({low:g} to {high:g} {html.escape(entry['unit'])})</td>"
-            f"<td>{html.escape(entry['determined_by'])}</td></tr>"
+            f"<tr><td>{html.escape(key)}</td><td>{cell(initial.get(key, ''))}</td><td>{cell(fitted.get(key, ''))}</td>"
+            f"<td>{cell(errors.get(key, ''))}</td><td>{earth_range(key)}</td></tr>"
         )
-    heldout = report.get("heldout") or {}
+    for key in ("aerosol_optical_depth_550nm", "mie_single_scattering_albedo", "rayleigh_optical_depth_550nm"):
+        if key in plausibility:
+            rows.append(f"<tr><td>{html.escape(key)} (derived)</td><td></td><td>{cell(plausibility[key]['value'])}</td><td></td><td>{earth_range(key)}</td></tr>")
     summary = "".join(
-        f"<tr><td>{html.escape(label)}</td><td>{cell(value)}</td></tr>"
-        for label, value in (
-            ("relative RMS at the start", report.get("rel_rms_initial")),
-            ("relative RMS, fitted samples", report.get("rel_rms_final")),
-            (f"relative RMS, {heldout.get('n_samples', 0)} held-out samples", heldout.get("rel_rms")),
-            ("converged", report.get("converged")),
-            ("message", report.get("message")),
-            ("steps", report.get("steps")),
-            ("model against Bruneton-size tables at the answer", report.get("model_agreement_with_reference_tables")),
-            ("wall time (s)", report.get("wall_s")),
-        )
-        if value is not None
+        f"<tr><td>{html.escape(name)}</td><td>{cell(report.get(name, ''))}</td></tr>"
+        for name in ("loss_initial", "loss_final", "rel_rms_initial", "rel_rms_final", "steps", "wall_s", "converged", "message", "conversion_method", "aerosol_optical_depth_550nm")
+        if name in report
     )
     timings = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.1f}</td></tr>" for k, v in stage_seconds.items())
     figures = "".join(
@@ -275,10 +258,10 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:2px 8px}} figure{{margin:1.5em 0}}</style></head>
 <body><h1>atmos-warp demo: a sunset photo, its fitted atmosphere, the planet</h1>
 <p>Photo: venice_sunset_1k.exr (Greg Zaal, Poly Haven, CC0). Fitted parameters: <a href="fitted.json">fitted.json</a>, report: <a href="fitted.report.json">fitted.report.json</a>.</p>
-<h2>Fitted quantities (1-sigma from the Gauss-Newton matrix, priors included)</h2>
-<table><tr><th>quantity</th><th>start</th><th>fitted</th><th>std error</th><th>inside the clear-sky range?</th><th>determined by</th></tr>{''.join(rows)}</table>
-<p>Relative colours of one photo constrain some quantities poorly: those the data did not determine are held near
-the clear-sky priors (fit/quantities.py), and the last column says which.</p>
+<h2>Fitted parameters (1-sigma from the Gauss-Newton approximation)</h2>
+<table><tr><th>key</th><th>start</th><th>fitted</th><th>std error</th><th>seen in clear Earth skies?</th></tr>{''.join(rows)}</table>
+<p>Relative colours of one photo constrain some parameters poorly (and a photo's processing shapes its sky): a good
+fit can still land outside what real skies show; the last column says where.</p>
 <h2>Fit</h2><table>{summary}</table>
 <h2>Pictures</h2>{figures}
 <h2>Timings (s)</h2><table>{timings}</table>
@@ -296,5 +279,5 @@ def add_subcommands(commands) -> None:
     p.add_argument("-o", "--output", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
     p.add_argument("--photo", type=Path, default=BUNDLED_PHOTO, help="an equirectangular sky photo (default: the bundled one)")
     p.add_argument("--table-size", default="bruneton", help="table sizes of the pictures (default bruneton)")
-    p.add_argument("--fit-size", default="tiny", help="coarse tables of the fit between refreshes (default tiny)")
+    p.add_argument("--fit-size", default="small", help="table sizes during the fit (default small)")
     p.set_defaults(handler=command_demo)

@@ -85,6 +85,7 @@ class AccurateSkyModel:
         self.coarse_sizes, self.jacobian_sizes, self.reference_sizes = coarse_sizes, jacobian_sizes, reference_sizes
         self.orders = orders
         self.sigma = 0.05
+        self.sigma_floor = 0.003
         geometry = self.sky.geometry
         keys = self.quantities.touched_keys
         self.single = DirectSingleScattering(self.initial, geometry)
@@ -96,6 +97,8 @@ class AccurateSkyModel:
         self.correction_slope = np.zeros_like(self.correction)
         self.correction_anchor = np.zeros(len(free))
         self.correction_direction = np.zeros(len(free))
+        # First-order consistency (`set_gradient_shift`): Phi + shift . (z - z_k) has the reference model's gradient at z_k.
+        self.gradient_shift = np.zeros(len(free))
         self._used = jnp.asarray(obs.usable.reshape(-1))
         self._sqrt_weights = jnp.sqrt(jnp.asarray(obs.weights.reshape(-1)))
         self.z0 = np.array([QUANTITIES[name].coordinate_of(self.quantities.initial[name]) for name in self.free])
@@ -123,12 +126,13 @@ class AccurateSkyModel:
 
     # ------------------------------------------------------------------ radiance and residuals
     def _correction_arguments(self):
-        return tuple(jnp.asarray(x) for x in (self.correction, self.correction_slope, self.correction_anchor, self.correction_direction))
+        return tuple(jnp.asarray(x) for x in (self.correction, self.correction_slope, self.correction_anchor, self.correction_direction,
+                                              self.gradient_shift))
 
     @staticmethod
     def _correction_at(z, correction):
         """C(z) = C_k exp(slope ((z - z_k) . direction)): the refreshed ratio, and its secant change along the last step."""
-        ratio, slope, anchor, direction = correction
+        ratio, slope, anchor, direction, _ = correction
         return ratio * jnp.exp(slope * jnp.dot(z - anchor, direction))
 
     def radiance(self, z, correction=None) -> jax.Array:
@@ -154,7 +158,8 @@ class AccurateSkyModel:
 
     def _objective(self, z, correction, sigma) -> jax.Array:
         F = self._vector(z, correction, sigma)
-        return 0.5 * jnp.sum(F * F)
+        anchor, shift = correction[2], correction[4]
+        return 0.5 * jnp.sum(F * F) + jnp.dot(shift, z - anchor)
 
     def vector(self, z) -> jax.Array:
         return self._vector(jnp.asarray(z), self._correction_arguments(), self.sigma)
@@ -201,22 +206,56 @@ class AccurateSkyModel:
         jacobian_tables = self.multiple_for_jacobian.forward_numpy(*values)
         self.jacobian_correction = _safe_ratio(coarse, jacobian_tables)
 
-    def reference_evaluation(self, z: np.ndarray, extra_geometry=None) -> dict[str, np.ndarray]:
-        """Reference-size tables at z: their higher orders and total sky radiance at the samples (and `extra_geometry`)."""
+    def reference_evaluation(self, z: np.ndarray, extra_geometry=None, gradient: bool = False, sigma: float | None = None) -> dict[str, np.ndarray]:
+        """Reference-size tables at z: their higher orders and total sky radiance at the samples (and `extra_geometry`).
+
+        With `gradient`, the tables are computed under the tape and the result also holds the
+        reference model's objective and its exact gradient in z ("objective", "gradient": single
+        scattering and the prior by JAX, the tables' higher orders by one backward pass), at the
+        noise level `sigma` (default: the reference model's residual RMS there; "sigma").
+        """
         start = time.perf_counter()
         parameters = self.parameters(z)
-        with AtmospherePrecomputation(parameters, self.reference_sizes, self.orders) as precomputation:
+        with AtmospherePrecomputation(parameters, self.reference_sizes, self.orders, requires_grad=gradient) as precomputation:
             precomputation.run()
             geometry = self.sky.geometry
+            multiple_arrays = precomputation.multiple_scattering_radiance(*geometry)
             out = {
-                "multiple": precomputation.to_channels(precomputation.multiple_scattering_radiance(*geometry)),
+                "multiple": precomputation.to_channels(multiple_arrays),
                 "total": precomputation.to_channels(precomputation.sky_radiance(*geometry)[0]),
             }
             if extra_geometry is not None:
                 out["extra_total"] = precomputation.to_channels(precomputation.sky_radiance(*extra_geometry)[0])
                 out["extra_multiple"] = precomputation.to_channels(precomputation.multiple_scattering_radiance(*extra_geometry))
+            if gradient:
+                zj = jnp.asarray(z, dtype=jnp.float64)
+                multiple = jnp.asarray(out["multiple"])
+                data = np.asarray(self.data_residuals_of_radiance(self._jit_single(zj) + multiple))
+                dof = max(data.size - len(self.free), 1)
+                mean_weight = float(self.observations.weights[self.observations.usable].mean())
+                out["sigma"] = sigma if sigma is not None else max(math.sqrt(float(data @ data) / dof / mean_weight), self.sigma_floor)
+
+                def objective(z_, multiple_):
+                    F = jnp.concatenate([self.data_residuals_of_radiance(self.single.radiance(self.kernel_values(z_)) + multiple_) / out["sigma"],
+                                         self.prior_residuals(z_)])
+                    return 0.5 * jnp.sum(F * F)
+
+                value, (direct, cotangent) = jax.value_and_grad(objective, argnums=(0, 1))(zj, multiple)
+                tables = precomputation.gradients([(multiple_arrays, np.asarray(cotangent))])
+                _, values_vjp = jax.vjp(self._values_tuple, zj)
+                shapes = [np.shape(v) for v in self._values_tuple(zj)]
+                through_tables = values_vjp(tuple(jnp.asarray(np.reshape(tables[key], shape), dtype=jnp.float64)
+                                                  for key, shape in zip(self.quantities.touched_keys, shapes)))[0]
+                out["objective"] = float(value)
+                out["gradient"] = np.asarray(direct + through_tables, dtype=np.float64)
         self.reference_seconds.append(time.perf_counter() - start)
         return out
+
+    def set_gradient_shift(self, z: np.ndarray, reference_gradient: np.ndarray) -> None:
+        """Make the corrected objective's gradient at z the reference model's (first-order consistency)."""
+        self.gradient_shift = np.zeros(len(self.free))
+        _, gradient = self.objective_and_gradient(z)
+        self.gradient_shift = np.asarray(reference_gradient, dtype=np.float64) - gradient
 
     def refresh_correction(self, z: np.ndarray, reference: dict[str, np.ndarray], previous: tuple | None = None) -> None:
         """C from the reference's higher orders at z; with `previous` = (z_prev, C_prev) of the last
@@ -225,6 +264,7 @@ class AccurateSkyModel:
         coarse = self.multiple.forward_numpy(*values)
         self.correction = _safe_ratio(reference["multiple"], coarse)
         self.correction_slope = np.zeros_like(self.correction)
+        self.gradient_shift = np.zeros(len(self.free))
         self.correction_anchor = np.asarray(z, dtype=np.float64).copy()
         self.correction_direction = np.zeros(len(self.free))
         if previous is not None:

@@ -12,8 +12,11 @@ from pathlib import Path
 
 from atmos_warp.errors import OptionError
 
+from .plausibility import PRIORS
 from .quantities import DEFAULT_FREE as FREE_QUANTITIES
 from .quantities import QUANTITIES
+
+DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
 
 
 def _parse_pixel(text: str) -> tuple[float, float]:
@@ -117,10 +120,19 @@ def command_fit(args: argparse.Namespace) -> None:
         raise OptionError("-o FITTED.json is required (or --evaluate to print the loss and gradient)")
     if args.output is not None:
         ensure_writable_folder(args.output)
-    from .quantities import load_prior, parse_free
+    quantities = args.engine == "quantities"
+    if quantities:
+        from .quantities import load_prior, parse_free
 
-    free = parse_free(args.free)  # checked before any work (a photo writes its mask)
-    prior = load_prior(args.prior)
+        free = parse_free(args.free or ",".join(FREE_QUANTITIES))  # checked before any work
+        prior = load_prior(args.prior or "earth")
+    else:
+        free = [name.strip() for name in (args.free or DEFAULT_FREE).split(",") if name.strip()]
+        prior = args.prior or "none"
+        if prior not in PRIORS:
+            raise OptionError(f"--prior {prior!r}: the bfgs engine knows {', '.join(PRIORS)} (files need --engine quantities)")
+        if args.holdout_group is not None or args.holdout_fraction is not None:
+            raise OptionError("--holdout-group and --holdout-fraction need --engine quantities")
     relative = args.relative or bool(args.photo)
     if args.photo:
         if args.output is None:
@@ -139,6 +151,51 @@ def command_fit(args: argparse.Namespace) -> None:
     else:
         initial = load_parameters(args)
     _check_sun_within_tables(samples, initial)
+    if quantities:
+        _fit_quantities(args, samples, photos, initial, free, prior, relative)
+    else:
+        _fit_bfgs(args, samples, photos, initial, free, prior, relative)
+
+
+def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
+    """The BFGS fit of kernel keys on `small` tables (fit/solve.py)."""
+    from .solve import evaluate_loss_and_gradient, fit_atmosphere
+
+    sizes = args.table_size or "small"
+    if args.evaluate:
+        loss, gradient = evaluate_loss_and_gradient(
+            samples, initial, free, relative, sizes=sizes, orders=args.orders, white_balance=args.white_balance, prior=prior,
+        )
+        print(json.dumps({"loss": loss, "gradient": gradient}, indent=2))
+        return
+    from .report import write_fit_outputs
+
+    def progress(step: int, loss: float, seconds: float) -> None:
+        if not args.quiet:
+            print(f"[atmos-warp] fit step {step}: loss {loss:.6g} ({seconds:.1f} s)", file=sys.stderr, flush=True)
+
+    result = fit_atmosphere(samples, initial, free, relative, sizes=sizes, orders=args.orders, max_steps=args.max_steps or 100,
+                            progress=progress, white_balance=args.white_balance, prior=prior)
+    written = write_fit_outputs(args.output, result, samples, photo=photos or None)
+    written = {**written, **{f"mask{index}": path for index, path in enumerate(write_photo_masks(args.output, photos))}}
+    print(
+        f"fit {'converged' if result.converged else 'did NOT converge'} in {result.steps} steps ({result.wall_s:.1f} s): "
+        f"loss {result.loss_initial:.4g} -> {result.loss_final:.4g}; {result.message}",
+        file=sys.stderr,
+    )
+    for path in written.values():
+        print(f"  wrote {path}", file=sys.stderr)
+    from .plausibility import implausible_summary
+
+    implausible = implausible_summary(json.loads(written["report"].read_text()))
+    if implausible:
+        print(f"  note: outside the ranges of clear Earth skies: {implausible} (see 'plausibility' in the report)", file=sys.stderr)
+    if not result.converged:
+        raise SystemExit(3)
+
+
+def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> None:
+    """The fit of fit/quantities.py's quantities: accurate model, priors, hold-outs (fit/least_squares.py)."""
     fitted_samples, heldout = samples, None
     if args.holdout_group is not None or args.holdout_fraction is not None:
         if args.holdout_group is not None and args.holdout_fraction is not None:
@@ -153,7 +210,7 @@ def command_fit(args: argparse.Namespace) -> None:
                 raise OptionError(f"--holdout-group {args.holdout_group!r}: give group numbers, N or N,M,...") from None
         fitted_samples, heldout = split_holdout(samples, groups, args.holdout_fraction)
     options = dict(relative=relative, white_balance=args.white_balance, prior=prior, coarse_sizes=args.coarse_size,
-                   reference_sizes=args.table_size, orders=args.orders)
+                   reference_sizes=args.table_size or "bruneton", orders=args.orders)
     if args.evaluate:
         print(json.dumps(evaluate_objective(fitted_samples, initial, free, **options), indent=2))
         return
@@ -164,14 +221,14 @@ def command_fit(args: argparse.Namespace) -> None:
         if not args.quiet:
             print(f"[atmos-warp] fit {message}", file=sys.stderr, flush=True)
 
-    outcome = fit_sky(fitted_samples, initial, free, max_steps=args.max_steps, heldout=heldout, progress=progress, **options)
+    outcome = fit_sky(fitted_samples, initial, free, max_steps=args.max_steps or 30, heldout=heldout, progress=progress, **options)
     written = write_outcome_outputs(args.output, outcome, fitted_samples, photo=photos or None)
     written = {**written, **{f"mask{index}": path for index, path in enumerate(write_photo_masks(args.output, photos))}}
     rms = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.rel_rms_final.items())
     print(f"fit {'converged' if outcome.converged else 'did NOT converge'} in {outcome.steps} steps ({outcome.wall_s:.1f} s): "
           f"relative RMS {rms}; {outcome.message}", file=sys.stderr)
     print("  " + ", ".join(f"{name} {outcome.quantities[name]:.4g} +- {outcome.std_errors[name]:.2g}" for name in free), file=sys.stderr)
-    print(f"  {outcome_summary_line(outcome)} (prior: {args.prior})", file=sys.stderr)
+    print(f"  {outcome_summary_line(outcome)} (prior: {args.prior or 'earth'})", file=sys.stderr)
     if outcome.heldout is not None:
         held = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.heldout["rel_rms"].items())
         print(f"  held out ({outcome.heldout['n_samples']} samples): relative RMS {held}", file=sys.stderr)
@@ -237,20 +294,23 @@ def add_subcommands(commands) -> None:
     p = commands.add_parser("fit", help="fit atmosphere parameters to sky samples (CSV) or photos")
     p.add_argument("samples", nargs="*", type=Path, help="sky samples CSV file(s), each one group (one sun, one exposure)")
     add_parameters_options(p)
-    p.add_argument("--free", default=",".join(FREE_QUANTITIES),
-                   help=f"quantities to fit (fit/quantities.py): {', '.join(QUANTITIES)}; default {','.join(FREE_QUANTITIES)}")
+    p.add_argument("--engine", choices=("bfgs", "quantities"), default="bfgs",
+                   help="bfgs (default): BFGS on kernel keys with small tables; quantities: AOD, Angstrom exponent, ... with "
+                   "clear-sky priors, exact single scattering and Bruneton-size refreshes (slower; work in progress, see README)")
+    p.add_argument("--free", help=f"bfgs: JSON keys (default {DEFAULT_FREE}); quantities: {', '.join(QUANTITIES)} "
+                   f"(default {','.join(FREE_QUANTITIES)})")
     p.add_argument("--relative", action="store_true", help="the colours have an unknown scale (photos: always)")
     p.add_argument("--white-balance", action="store_true", help="also fit a gain per colour channel (photos)")
-    p.add_argument("--prior", default="earth",
-                   help="earth (default: Gaussian priors whose 95 %% ranges are the clear-sky ranges of fit/quantities.py), "
-                   "none, or a JSON file {quantity: [low, high]}")
+    p.add_argument("--prior",
+                   help="bfgs: none (default) or earth (flat inside the clear-sky ranges); quantities: earth (default: Gaussian "
+                   "priors whose 95 %% ranges are the clear-sky ranges of fit/quantities.py), none, or a JSON file {quantity: [low, high]}")
     _add_photo_options(p)
-    p.add_argument("--table-size", default="bruneton", help="reference tables the fit's answer is decided on (default bruneton: what you render with)")
-    p.add_argument("--coarse-size", default="tiny", help="tables of the solver's higher orders between refreshes (default tiny)")
+    p.add_argument("--table-size", help="bfgs: tables of the model (default small); quantities: reference tables the answer is decided on (default bruneton)")
+    p.add_argument("--coarse-size", default="tiny", help="quantities: tables of the solver's higher orders between refreshes (default tiny)")
     p.add_argument("--holdout-group", help="fit without these groups (photos or scans: N or N,M,...) and report the error on them")
     p.add_argument("--holdout-fraction", type=float, help="fit without a random fraction of each group's samples and report the error on them")
     p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
-    p.add_argument("--max-steps", type=int, default=30, help="Levenberg-Marquardt steps at most per solve (default 30)")
+    p.add_argument("--max-steps", type=int, help="bfgs: optimizer steps at most (default 100); quantities: per solve (default 30)")
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")
     p.add_argument("-o", "--output", type=Path, help="FITTED.json (report and plots beside it)")
     p.set_defaults(handler=command_fit)

@@ -15,15 +15,23 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
   backward pass per residual through the Warp tape, or a forward mode Warp does not have),
   which is why the iteration is written here; optimistix stays the fit's BFGS (fit/solve.py).
 * **Refreshes** (`fit_sky`): a first solve whose correction follows `intermediate_sizes` tables
-  (`small`) at every accepted step (cheap, no tape), then solves with C fixed from reference
-  tables at the last answer, refreshed until an answer moves by less than `MOVE_TOLERANCE`
-  posterior standard deviations; the answer is then evaluated once more on the reference
-  tables (the model's agreement with them is reported, and held-out samples are predicted there).
-* **Noise level**: sigma, the relative error of one sample, is the residual RMS of the last
-  solve (at least `SIGMA_FLOOR`): the data's weight against the prior is set by how well the
-  model fits, as in empirical Bayes. Standard errors come from (J^T J)^-1 at the answer.
+  (`small`, no tape) at every accepted step; then, at each refresh point z_k, the reference
+  tables are computed under the tape: C is set from their higher orders (with a secant term
+  along the last move), and the corrected objective gets a linear term that gives it the
+  reference model's exact gradient at z_k (first-order consistency, as in trust-region model
+  management: a point where the corrected solve stops moving is a stationary point of the
+  reference model itself). Each corrected solve stays inside a trust region around z_k; its
+  answer is kept if the reference objective fell there, and the region widens or narrows with
+  the ratio of the actual to the predicted fall. The fit has converged when the reference model's own Newton
+  decrement at a refresh point is below `tolerance`; the answer is always a refresh point, where
+  the model is exact single scattering plus the reference's higher orders (its agreement with
+  the reference tables is reported, and held-out samples are predicted there).
+* **Noise level**: sigma, the relative error of one sample, is the reference model's residual
+  RMS at the first refresh (at least `SIGMA_FLOOR`), then held so that refreshes compare: the
+  data's weight against the prior is set by how well the model fits, as in empirical Bayes.
+  Standard errors come from (J^T J)^-1 at the answer.
 * **Amounts first**: the first stage solves for the amounts (AOD, g, albedo) with the profile and
-  spectral-shape quantities held, then for all (`_first_stage`).
+  spectral-shape quantities held; those are freed in the refresh stage (`_first_stage`).
 * **Multi-start**: when the first answer has a quantity outside its clear-sky range, the first
   solve is repeated from the `STARTS` atmospheres (clear, hazy, dusty); every optimum is listed,
   the lowest Phi goes on.
@@ -47,11 +55,12 @@ from .accurate_model import AccurateSkyModel
 from .model import FitError, prepare_observations, relative_rms_per_channel
 from .quantities import QUANTITIES, NO_PRIOR, Prior
 
-MOVE_TOLERANCE = 0.2
-MAX_REFRESHES = 4
+MAX_REFRESHES = 5
 SIGMA_FLOOR = 0.003
 DEFAULT_TOLERANCE = 1e-3
 MAX_REJECTIONS = 10
+#: Whether the first stage frees the shape quantities after the amounts (see `_first_stage`).
+FREE_SHAPES_IN_FIRST_STAGE = False
 #: Held in the first solve of the first stage (see `_first_stage`).
 SHAPE_QUANTITIES = ("mie_scale_height_m", "rayleigh_scale_height_m", "aerosol_single_scattering_albedo", "angstrom_exponent",
                     "surface_pressure_pa", "ozone_column_du")
@@ -83,7 +92,8 @@ class SolveResult:
 
 def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int = 30, tolerance: float = DEFAULT_TOLERANCE,
                         progress: Progress | None = None, label: str = "",
-                        on_accept: Callable[[np.ndarray], None] | None = None, hold: Sequence[str] = ()) -> SolveResult:
+                        on_accept: Callable[[np.ndarray], None] | None = None, hold: Sequence[str] = (),
+                        box: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
     """Minimise model.objective from z0 (module text). Never raises for a bad trial point: it is rejected.
 
     `on_accept(z)` runs after every accepted step (the first stage refreshes the correction there);
@@ -97,6 +107,8 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
     upper = np.array([QUANTITIES[name].coordinate_bounds[1] for name in model.free])
     largest_step = np.array([1.0 if QUANTITIES[name].solver_space == "log" else 0.25 * (QUANTITIES[name].bounds[1] - QUANTITIES[name].bounds[0])
                              for name in model.free])
+    if box is not None:  # a trust region inside the bounds
+        lower, upper = np.maximum(lower, box[0]), np.minimum(upper, box[1])
     held = np.array([name in hold for name in model.free])
     z = np.clip(np.asarray(z0, dtype=np.float64), lower, upper)
     phi, g = evaluate(z)
@@ -208,8 +220,18 @@ def _posterior(model: AccurateSkyModel, z) -> tuple[np.ndarray, np.ndarray]:
     return covariance, np.sqrt(np.maximum(np.diag(covariance), 0.0))
 
 
-def _move(z_from, z_to, sd_z) -> float:
-    return float(np.max(np.abs(np.asarray(z_to) - np.asarray(z_from)) / np.maximum(sd_z, 1e-12)))
+def _newton_decrement(model: AccurateSkyModel, z, gradient) -> float:
+    """g^T H^-1 g / 2 over the quantities not held on a bound: the fall of Phi a Gauss-Newton step promises."""
+    J = model.jacobian(z)
+    H = J.T @ J
+    lower = np.array([QUANTITIES[name].coordinate_bounds[0] for name in model.free])
+    upper = np.array([QUANTITIES[name].coordinate_bounds[1] for name in model.free])
+    span = upper - lower
+    free = ~(((z <= lower + 1e-9 * span) & (gradient > 0)) | ((z >= upper - 1e-9 * span) & (gradient < 0)))
+    if not free.any():
+        return 0.0
+    g = np.asarray(gradient)[free]
+    return 0.5 * float(g @ np.linalg.lstsq(H[np.ix_(free, free)], g, rcond=1e-12)[0])
 
 
 def _with_start(model: AccurateSkyModel, start: dict[str, float]) -> np.ndarray:
@@ -271,7 +293,6 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                                        orders, lookup="multiple")
     follow(model.z0)
     rms_initial, colours_initial, _ = _rms(model, model.z0)
-    objective_initial = float(model.objective(jnp.asarray(model.z0)))
     first = _first_stage(model, model.z0, max_steps, tolerance, say, "first stage", follow)
     starts = [{"start": "initial", "objective": first.objective, "converged": first.converged,
                "quantities": {k: float(v) for k, v in model.free_values(jnp.asarray(first.z)).items()}}]
@@ -296,49 +317,69 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
 
     z = first.z
     last = first
-    reference = None
     previous = None
     converged = False
-    for refresh in range(1, MAX_REFRESHES + 1):
-        tic = time.perf_counter()
-        say(f"refresh {refresh}: {model.reference_sizes} tables at the current answer")
-        reference = model.reference_evaluation(z)
-        model.refresh_correction(z, reference, previous)
-        previous = (np.asarray(z).copy(), model.correction.copy())
-        model.sigma = _noise_level(model, z)
-        last = levenberg_marquardt(model, z, max_steps, tolerance, say, f"refresh {refresh}: ")
-        _, sd_z = _posterior(model, last.z)
-        move = _move(z, last.z, sd_z)
-        stages.append({"correction": f"{model.reference_sizes} tables at refresh {refresh}", "sigma": model.sigma, "steps": last.steps,
-                       "objective": last.objective, "converged": last.converged, "move_sd": move,
-                       "seconds": time.perf_counter() - tic})
-        steps_total += last.steps
-        history += last.history
-        history_stage += [f"refresh {refresh}"] * len(last.history)
-        z = last.z
-        if move < MOVE_TOLERANCE and last.converged:
-            converged = True
-            break
-    # The answer on the reference tables: the agreement, and the held-out prediction.
-    tic = time.perf_counter()
-    heldout_geometry = None
-    heldout_obs = None
+    decrement = math.inf
+    heldout_geometry = heldout_obs = None
     if heldout is not None:
         heldout_obs = prepare_observations(heldout)
         from atmos_warp.lookups import sky_coordinates
 
         heldout_geometry = sky_coordinates(model.initial, heldout_obs.altitude_m, np.radians(heldout_obs.view_zenith_deg),
                                            np.radians(heldout_obs.sun_zenith_deg), np.radians(heldout_obs.azimuth_deg))
-    reference = model.reference_evaluation(z, heldout_geometry)
-    model.refresh_correction(z, reference, previous)
+    largest_step = np.array([1.0 if QUANTITIES[name].solver_space == "log" else 0.25 * (QUANTITIES[name].bounds[1] - QUANTITIES[name].bounds[0])
+                             for name in model.free])
+    radius = largest_step.copy()
+    say(f"refresh 1: {model.reference_sizes} tables and their gradient at the current answer")
+    tic = time.perf_counter()
+    reference = model.reference_evaluation(z, heldout_geometry, gradient=True)
+    model.sigma = reference["sigma"]  # fixed from here on, so that the refreshes' objectives compare
+    for refresh in range(1, MAX_REFRESHES + 1):
+        model.refresh_correction(z, reference, previous)
+        previous = (np.asarray(z).copy(), model.correction.copy())
+        # Converged when the reference model itself (its exact gradient) promises no further fall.
+        decrement = _newton_decrement(model, z, reference["gradient"])
+        stage = {"correction": f"{model.reference_sizes} tables at refresh {refresh}", "sigma": model.sigma,
+                 "reference_objective": reference["objective"], "reference_newton_decrement": decrement,
+                 "trust_radius": radius.tolist(), "seconds": time.perf_counter() - tic}
+        if decrement < tolerance or refresh == MAX_REFRESHES:
+            converged = decrement < tolerance
+            stages.append(stage)
+            break
+        model.set_gradient_shift(z, reference["gradient"])
+        start_objective = float(model.objective(jnp.asarray(z)))
+        last = levenberg_marquardt(model, z, max_steps, tolerance, say, f"refresh {refresh}: ", box=(z - radius, z + radius))
+        predicted = start_objective - last.objective
+        tic = time.perf_counter()
+        say(f"refresh {refresh + 1}: {model.reference_sizes} tables and their gradient at the solve's answer")
+        candidate = model.reference_evaluation(last.z, heldout_geometry, gradient=True, sigma=model.sigma)
+        actual = reference["objective"] - candidate["objective"]
+        ratio = actual / predicted if predicted > 0 else -1.0
+        # Trust-region model management: keep the step if the reference model fell, widen or narrow the region.
+        accepted = actual > 0
+        near_edge = np.any(np.abs(last.z - z) > 0.8 * radius)
+        radius = radius * (0.25 if ratio < 0.25 else (2.0 if ratio > 0.75 and near_edge else 1.0))
+        radius = np.minimum(radius, 4.0 * largest_step)
+        stages.append({**stage, "steps": last.steps, "objective": last.objective, "converged": last.converged,
+                       "predicted_fall": predicted, "actual_fall": actual, "accepted": bool(accepted)})
+        steps_total += last.steps
+        history += last.history
+        history_stage += [f"refresh {refresh}"] * len(last.history)
+        if accepted:
+            z, reference = last.z, candidate
+        else:
+            previous = None  # the secant of a rejected step says nothing about the answer's neighbourhood
+    # The answer is a refresh point: the model there is exact single scattering + the reference's higher orders.
+    model.gradient_shift = np.zeros(len(model.free))
     agreement = model.agreement_with_reference_tables(z, reference)
-    timings["final_reference_s"] = time.perf_counter() - tic
+    timings["refresh_stages_s"] = sum(stage.get("seconds", 0.0) for stage in stages[1:])
     covariance, sd_z = _posterior(model, z)
     rms_final, colours, exposure = _rms(model, z)
     outcome_quantities = {k: float(v) for k, v in model.free_values(jnp.asarray(z)).items()}
     std_errors, determined = _uncertainties(model, z, covariance)
-    message = last.message if converged else (
-        f"not converged: {'the last solve ' + last.message if not last.converged else 'the answer still moved by more than ' + str(MOVE_TOLERANCE) + ' sd after ' + str(MAX_REFRESHES) + ' refreshes'}")
+    message = (f"converged: the Newton decrement of the {model.reference_sizes}-table model, {decrement:.2g}, is below {tolerance:g}"
+               if converged else f"not converged: after {MAX_REFRESHES} refreshes the {model.reference_sizes}-table model still "
+               f"promises a fall of {decrement:.3g} (tolerance {tolerance:g})")
     heldout_report = None
     if heldout is not None:
         predicted = model.radiance_elsewhere(z, heldout_geometry, reference["extra_multiple"])
@@ -347,7 +388,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         parameters=model.parameters(z), free=model.free, quantities=outcome_quantities,
         initial_quantities={name: model.quantities.initial[name] for name in model.free},
         std_errors=std_errors, determined_by=determined, converged=converged, message=message, steps=steps_total,
-        objective_initial=objective_initial, objective_final=float(model.objective(jnp.asarray(z))),
+        objective_initial=float(model.objective(jnp.asarray(model.z0))), objective_final=float(model.objective(jnp.asarray(z))),
         rel_rms_initial=rms_initial, rel_rms_final=rms_final, sigma=model.sigma, agreement=agreement, stages=stages,
         starts=starts, history=history, exposure=np.asarray(exposure).tolist(), model_values_final=colours,
         model_values_initial=colours_initial, history_stage=history_stage,
@@ -360,16 +401,21 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
 
 
 def _first_stage(model, z0, max_steps, tolerance, say, label, follow) -> SolveResult:
-    """Amounts first (AOD, g, albedo with the profile and spectral-shape quantities held), then everything.
+    """The amounts (AOD, g, albedo) with the profile and spectral-shape quantities held.
 
     Measured on noise-free skies of the model itself: from Bruneton's Earth, all 7 default
     quantities at once run to a local optimum on the bounds (H_M 100 m, H_R 16 km, SSA 0.13);
-    freeing the shape quantities once the amounts fit recovers the truth to 0.2 %.
+    freeing the shapes once the amounts fit recovers the truth to 0.2 % there. But on the coarse
+    tables of a hazy sky (their higher orders 25-70 % off) freeing the shapes drives them far
+    from the truth (H_M 5-12 km, H_R to its bound), where the refreshes' trust region must walk
+    them back: so they are freed only in the refresh stage (`FREE_SHAPES_IN_FIRST_STAGE`).
     """
     held = tuple(name for name in SHAPE_QUANTITIES if name in model.free)
     if not held or len(held) == len(model.free):
         return levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label}: ", on_accept=follow)
     amounts = levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label} (amounts): ", on_accept=follow, hold=held)
+    if not FREE_SHAPES_IN_FIRST_STAGE:
+        return amounts
     result = levenberg_marquardt(model, amounts.z, max_steps, tolerance, say, f"{label}: ", on_accept=follow)
     result.steps += amounts.steps
     result.history = amounts.history + result.history

@@ -231,11 +231,11 @@ def test_fit_evaluate_prints_loss_and_gradient_as_json(capsys, tmp_path):
         "view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n"
         "30,0,40,0.01,0.02,0.04\n60,90,40,0.012,0.025,0.045\n80,180,40,0.02,0.03,0.04\n"
     )
-    code = main(["fit", str(samples), "--evaluate", "--coarse-size", "tiny", "--free", "rayleigh_scale_height_m,mie_phase_g"])
+    code = main(["fit", str(samples), "--evaluate", "--table-size", "tiny", "--free", "rayleigh_scale_height_m,mie_phase_g"])
     out = capsys.readouterr().out
     assert code == 0
     report = json.loads(out)
-    assert report["objective"] > 0
+    assert report["loss"] > 0
     assert set(report["gradient"]) == {"rayleigh_scale_height_m", "mie_phase_g"}
     assert all(np.isfinite(v) for v in report["gradient"].values())
 
@@ -248,16 +248,19 @@ def test_fit_refuses_bad_quantities_priors_and_holdouts_before_any_work(capsys, 
     )
     before = samples.read_bytes()
     out = tmp_path / "f.json"
-    assert_user_error(*run_cli(capsys, "fit", samples, "--free", "mie_scattering_per_m", "-o", out), "--free", "mie_scattering_per_m", "aerosol_optical_depth_550nm")
+    q = ("--engine", "quantities")
+    assert_user_error(*run_cli(capsys, "fit", samples, *q, "--free", "mie_scattering_per_m", "-o", out), "--free", "mie_scattering_per_m", "aerosol_optical_depth_550nm")
     unknown = tmp_path / "unknown.json"
     unknown.write_text('{"aerosol_depth": [0.05, 0.2]}')
-    assert_user_error(*run_cli(capsys, "fit", samples, "--prior", unknown, "-o", out), "unknown.json", "aerosol_depth")
+    assert_user_error(*run_cli(capsys, "fit", samples, *q, "--prior", unknown, "-o", out), "unknown.json", "aerosol_depth")
     inverted = tmp_path / "inverted.json"
     inverted.write_text('{"mie_phase_g": [0.8, 0.6]}')
-    assert_user_error(*run_cli(capsys, "fit", samples, "--prior", inverted, "-o", out), "inverted.json", "mie_phase_g", "inverted")
-    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-group", "3", "-o", out), "--holdout-group 3", "no sample")
-    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-group", "0", "-o", out), "--holdout-group 0", "every sample")
-    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-fraction", "1.5", "-o", out), "--holdout-fraction", "(0, 1)")
+    assert_user_error(*run_cli(capsys, "fit", samples, *q, "--prior", inverted, "-o", out), "inverted.json", "mie_phase_g", "inverted")
+    assert_user_error(*run_cli(capsys, "fit", samples, *q, "--holdout-group", "3", "-o", out), "--holdout-group 3", "no sample")
+    assert_user_error(*run_cli(capsys, "fit", samples, *q, "--holdout-group", "0", "-o", out), "--holdout-group 0", "every sample")
+    assert_user_error(*run_cli(capsys, "fit", samples, *q, "--holdout-fraction", "1.5", "-o", out), "--holdout-fraction", "(0, 1)")
+    assert_user_error(*run_cli(capsys, "fit", samples, "--holdout-group", "0", "-o", out), "--engine quantities")
+    assert_user_error(*run_cli(capsys, "fit", samples, "--prior", inverted, "-o", out), "--prior", "--engine quantities")
     assert not list(tmp_path.glob("f*"))
     assert samples.read_bytes() == before
 

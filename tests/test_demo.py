@@ -11,16 +11,15 @@ def test_demo_produces_the_report_and_its_pictures(tmp_path, monkeypatch):
     folder = index.parent
     page = index.read_text()
     for picture in ("photo_vs_fitted.png", "fitted_sky.png", "planet_from_orbit.png", "single_vs_multiple.png", "mask.png",
-                    "fitted.convergence.png", "fitted.residual.png", "noon_fitted_vs_earth.png"):
+                    "fitted.convergence.png", "fitted.residual.png"):
         assert (folder / picture).stat().st_size > 1000, picture
         assert picture in page
     for exr in ("fitted_sky.exr", "earth_default_sky.exr", "planet_from_orbit.exr"):
         assert (folder / exr).exists() and (folder / exr.replace(".exr", ".png")).exists()
     report = json.loads((folder / "fitted.report.json").read_text())
-    assert report["objective_final"] < report["objective_initial"]
-    for name, entry in report["quantities"].items():
-        assert name in page and entry["determined_by"] in ("data", "prior", "data and prior")
-    assert report["heldout"]["n_samples"] == 30 and "held-out" in page
+    assert report["loss_final"] < report["loss_initial"]
+    for key in report["free"]:
+        assert key in page and key in report["std_error"]
     # The fitted parameters are a parameters file the other commands read.
     from atmos_warp.parameters import AtmosphereParameters
 

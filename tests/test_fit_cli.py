@@ -1,4 +1,4 @@
-"""`atmos-warp fit` and `validate` as a user runs them, on tiny tables (the new quantities, priors, hold-outs)."""
+"""`atmos-warp fit --engine quantities` and `validate` as a user runs them, on tiny tables (quantities, priors, hold-outs)."""
 
 import json
 
@@ -36,7 +36,7 @@ def test_fit_writes_the_atmosphere_report_and_pictures_and_predicts_a_held_out_s
     csv = tmp_path / "samples.csv"
     write_samples_csv(csv, samples_of(truth))
     out = tmp_path / "fitted.json"
-    code = main(["fit", str(csv), "--free", ",".join(FREE), "--table-size", "tiny", "--coarse-size", "tiny",
+    code = main(["fit", str(csv), "--engine", "quantities", "--free", ",".join(FREE), "--table-size", "tiny", "--coarse-size", "tiny",
                  "--holdout-group", "1", "-o", str(out)])
     err = capsys.readouterr().err
     assert code == 0, err
