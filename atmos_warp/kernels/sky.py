@@ -41,6 +41,14 @@ def viewer_at_atmosphere_entry(atmosphere: Atmosphere, r: real, mu: real, mu_s: 
 
 
 @wp.func
+def viewer_in_atmosphere(atmosphere: Atmosphere, r: real, mu: real, mu_s: real, nu: real) -> vec4r:
+    """(r, mu, mu_s, 1) of the viewer, moved to where its view enters the atmosphere if it is above; (.., 0) if the view misses it."""
+    if r > atmosphere.top_radius:
+        return viewer_at_atmosphere_entry(atmosphere, r, mu, mu_s, nu)
+    return vec4r(r, mu, mu_s, real(1.0))
+
+
+@wp.func
 def sky_radiance(
     atmosphere: Atmosphere,
     scalars: wp.array(dtype=real),
@@ -51,16 +59,12 @@ def sky_radiance(
     mu_s: real,
     nu: real,
 ) -> vec3r:
-    if r > atmosphere.top_radius:
-        entry = viewer_at_atmosphere_entry(atmosphere, r, mu, mu_s, nu)
-        if entry[3] == real(0.0):
-            return vec3r(real(0.0), real(0.0), real(0.0))
-        r = entry[0]
-        mu = entry[1]
-        mu_s = entry[2]
-    ground = ray_intersects_ground(atmosphere, r, mu)
-    s = scattering(atmosphere, scattering_table, r, mu, mu_s, nu, ground)
-    s_mie = scattering(atmosphere, single_mie_table, r, mu, mu_s, nu, ground)
+    viewer = viewer_in_atmosphere(atmosphere, r, mu, mu_s, nu)
+    if viewer[3] == real(0.0):
+        return vec3r(real(0.0), real(0.0), real(0.0))
+    ground = ray_intersects_ground(atmosphere, viewer[0], viewer[1])
+    s = scattering(atmosphere, scattering_table, viewer[0], viewer[1], viewer[2], nu, ground)
+    s_mie = scattering(atmosphere, single_mie_table, viewer[0], viewer[1], viewer[2], nu, ground)
     return s * rayleigh_phase(nu) + s_mie * mie_phase(scalars[MIE_PHASE_G], nu)
 
 
@@ -80,16 +84,12 @@ def multiple_scattering_radiance(
     the table, so the lookup of the difference is the multiple-scattering radiance alone (the
     fit adds single scattering integrated exactly along each sample's ray, fit/direct_single_scattering.py).
     """
-    if r > atmosphere.top_radius:
-        entry = viewer_at_atmosphere_entry(atmosphere, r, mu, mu_s, nu)
-        if entry[3] == real(0.0):
-            return vec3r(real(0.0), real(0.0), real(0.0))
-        r = entry[0]
-        mu = entry[1]
-        mu_s = entry[2]
-    ground = ray_intersects_ground(atmosphere, r, mu)
-    s = scattering(atmosphere, scattering_table, r, mu, mu_s, nu, ground)
-    s_single = scattering(atmosphere, single_rayleigh_table, r, mu, mu_s, nu, ground)
+    viewer = viewer_in_atmosphere(atmosphere, r, mu, mu_s, nu)
+    if viewer[3] == real(0.0):
+        return vec3r(real(0.0), real(0.0), real(0.0))
+    ground = ray_intersects_ground(atmosphere, viewer[0], viewer[1])
+    s = scattering(atmosphere, scattering_table, viewer[0], viewer[1], viewer[2], nu, ground)
+    s_single = scattering(atmosphere, single_rayleigh_table, viewer[0], viewer[1], viewer[2], nu, ground)
     return (s - s_single) * rayleigh_phase(nu)
 
 
