@@ -27,7 +27,7 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
   the model is exact single scattering plus the reference's higher orders (its agreement with
   the reference tables is reported, and held-out samples are predicted there).
 * **Noise level**: sigma, the relative error of one sample, is the reference model's residual
-  RMS at the first refresh (at least `SIGMA_FLOOR`), then held so that refreshes compare: the
+  RMS at the first refresh (at least `AccurateSkyModel.sigma_floor`), then held so that refreshes compare: the
   data's weight against the prior is set by how well the model fits, as in empirical Bayes.
   Standard errors come from (J^T J)^-1 at the answer.
 * **Amounts first**: the first stage solves for the amounts (AOD, g, albedo) with the profile and
@@ -56,7 +56,6 @@ from .model import FitError, prepare_observations, relative_rms_per_channel
 from .quantities import QUANTITIES, NO_PRIOR, Prior
 
 MAX_REFRESHES = 5
-SIGMA_FLOOR = 0.003
 DEFAULT_TOLERANCE = 1e-3
 MAX_REJECTIONS = 10
 #: Whether the first stage frees the shape quantities after the amounts (see `_first_stage`).
@@ -207,13 +206,6 @@ def _rms(model: AccurateSkyModel, z) -> tuple[dict[str, float], np.ndarray, np.n
     return relative_rms_per_channel(np.asarray(residuals), model.observations), colours, np.exp(np.asarray(log_scale))
 
 
-def _noise_level(model: AccurateSkyModel, z) -> float:
-    data = np.asarray(model.data_residuals_of_radiance(model.radiance(jnp.asarray(z))))
-    dof = max(data.size - len(model.free), 1)
-    mean_weight = float(model.observations.weights[model.observations.usable].mean())
-    return max(math.sqrt(float(data @ data) / dof / mean_weight), SIGMA_FLOOR)
-
-
 def _posterior(model: AccurateSkyModel, z) -> tuple[np.ndarray, np.ndarray]:
     J = model.jacobian(z)
     covariance = np.linalg.pinv(J.T @ J, rcond=1e-12)
@@ -316,7 +308,6 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
     timings["coarse_stage_s"] = time.perf_counter() - tic
 
     z = first.z
-    last = first
     previous = None
     converged = False
     decrement = math.inf
