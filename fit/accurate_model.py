@@ -186,7 +186,12 @@ class AccurateSkyModel:
             step = np.zeros(z.size)
             step[i] = _JACOBIAN_STEP
             shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z + step)])
-            columns.append((shifted - base) / _JACOBIAN_STEP)
+            if np.all(np.isfinite(shifted)):
+                columns.append((shifted - base) / _JACOBIAN_STEP)
+                continue
+            # z + step is not a valid atmosphere (a parameter past its range): the backward difference.
+            shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z - step)])
+            columns.append(np.nan_to_num((base - shifted) / _JACOBIAN_STEP, nan=0.0, posinf=0.0, neginf=0.0))
         correction = np.asarray(self._correction_at(z, self._correction_arguments()))
         multiple = self.multiple.forward_numpy(*[np.asarray(v) for v in values])
         d_multiple = np.stack(columns, axis=-1) * (correction * self.jacobian_correction)[..., None]
@@ -196,7 +201,7 @@ class AccurateSkyModel:
         d_radiance = jnp.asarray(np.moveaxis(d_single + d_multiple, -1, 0))  # (P, n, C)
         d_data = np.asarray(self._jit_push(jnp.asarray(radiance), d_radiance)).T / self.sigma
         d_prior = np.asarray(jax.jacfwd(self.prior_residuals)(z)).reshape(-1, z.size)
-        return np.concatenate([d_data, d_prior], axis=0)
+        return np.nan_to_num(np.concatenate([d_data, d_prior], axis=0), nan=0.0, posinf=0.0, neginf=0.0)
 
     # ------------------------------------------------------------------ corrections
     def refresh_jacobian_correction(self, z: np.ndarray) -> None:

@@ -76,3 +76,16 @@ def test_the_fit_recovers_an_atmosphere_unlike_the_start_from_its_own_model():
     assert outcome.agreement["median"] < 0.05  # tiny tables' own single scattering differs from the exact one
     parameters = QuantityMap(base, FREE).parameters(truth)
     assert outcome.parameters.mie_phase_g == pytest.approx(parameters.mie_phase_g, abs=1e-3)
+
+
+def test_the_jacobian_stays_finite_next_to_a_parameter_range():
+    """z + step past the parameters' range (Mie extinction above 1e-2 /m) falls back to a backward difference."""
+    import math
+
+    base = earth().replace(mie_scale_height_m=300.0)
+    view, azimuth, sun = sample_directions(20)
+    samples = spectral_samples(np.full((20, 3), 0.05), view, azimuth, sun, base.wavelengths_nm)
+    model = AccurateSkyModel(samples, base, ("aerosol_optical_depth_550nm",), coarse_sizes="tiny")
+    z = np.array([math.log(2.997)])  # extinction 0.00999 /m; one step up is past 1e-2
+    J = model.jacobian(z)
+    assert np.all(np.isfinite(J)) and np.any(J != 0.0)
