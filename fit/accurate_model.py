@@ -13,8 +13,9 @@ single scattering alone (the `small` higher orders stay 5-25 % off) is enough. S
 with L_single integrated directly along every sample ray (fit/direct_single_scattering.py, pure
 JAX: exact derivatives in both modes), L_multiple the orders >= 2 looked up in coarse tables
 (Warp, with the tape's adjoint), and C refreshed from reference-size tables (Bruneton's, by
-default: what users render with) at the points theta_k the solver reaches (fit/least_squares.py)
-until the parameters stop moving. At a refresh point the model is exactly single scattering
+default: what users render with) at the points theta_k the solver reaches, with a gradient shift
+that gives the corrected objective the reference model's exact gradient there (fit/least_squares.py
+manages the refreshes as a trust region). At a refresh point the model is exactly single scattering
 plus the reference tables' higher orders; with the same 50 trapezoid intervals as Bruneton's
 single-scattering table, that agrees with the reference tables' own radiance to 0.02-0.03 %
 median, 0.14-0.16 % p95, 0.7-1.1 % max on that grid (`agreement_with_reference_tables`
@@ -268,6 +269,7 @@ class AccurateSkyModel:
         values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
         coarse = self.multiple.forward_numpy(*values)
         self.correction = _safe_ratio(reference["multiple"], coarse)
+        self.refresh_jacobian_correction(z)  # (the coarse forward at z is cached)
         self.correction_slope = np.zeros_like(self.correction)
         self.gradient_shift = np.zeros(len(self.free))
         self.correction_anchor = np.asarray(z, dtype=np.float64).copy()
@@ -277,7 +279,6 @@ class AccurateSkyModel:
             if float(step @ step) > 0:
                 self.correction_slope = np.log(self.correction) - np.log(previous[1])
                 self.correction_direction = step / float(step @ step)
-        self.jacobian_correction = _safe_ratio(coarse, self.multiple_for_jacobian.forward_numpy(*values))
 
     def radiance_elsewhere(self, z, geometry, reference_multiple: np.ndarray) -> np.ndarray:
         """The model at other rays (held-out samples): exact single scattering plus the reference tables' higher orders."""

@@ -232,7 +232,7 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
     if outcome.heldout is not None:
         held = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.heldout["rel_rms"].items())
         print(f"  held out ({outcome.heldout['n_samples']} samples): relative RMS {held}", file=sys.stderr)
-    outside = [name for name in free if not _inside_clear_sky_range(name, outcome.quantities[name])]
+    outside = [name for name in free if not QUANTITIES[name].is_clear_sky(outcome.quantities[name])]
     if outside:
         print(f"  note: outside the clear-sky ranges: {', '.join(outside)} (see 'quantities' in the report)", file=sys.stderr)
     for path in written.values():
@@ -241,29 +241,14 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
         raise SystemExit(3)
 
 
-def _inside_clear_sky_range(name: str, value: float) -> bool:
-    from .quantities import QUANTITIES
-
-    low, high = QUANTITIES[name].clear_sky_range
-    return low <= value <= high
-
-
 def evaluate_objective(samples, initial, free, precision: str = "float32", **options) -> dict:
     """The fit's objective at the initial atmosphere and its gradient with respect to each free quantity, in its unit."""
-    import jax
-    import jax.numpy as jnp
-
     from .accurate_model import AccurateSkyModel
-    from .quantities import QUANTITIES
 
     reference = options.pop("reference_sizes")
     model = AccurateSkyModel(samples, initial, free, **options, reference_sizes=reference, precision=precision)
     objective, gradient = model.objective_and_gradient(model.z0)
-    z = jnp.asarray(model.z0)
-    out = {}
-    for i, name in enumerate(free):
-        dq_dz = float(jax.grad(lambda t, i=i, name=name: QUANTITIES[name].value_of(t[i]))(z)[i])
-        out[name] = gradient[i] / dq_dz
+    out = {name: gradient[i] / QUANTITIES[name].value_derivative(model.z0[i]) for i, name in enumerate(free)}
     return {"objective": objective, "gradient": out, "units": {name: f"per {QUANTITIES[name].unit}" for name in free},
             "quantities": {name: model.quantities.initial[name] for name in free},
             "note": f"on the {options['coarse_sizes']} tables without a correction (the fit's first stage)"}

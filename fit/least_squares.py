@@ -102,10 +102,7 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
     """
     evaluate = model.objective_and_gradient
 
-    lower = np.array([QUANTITIES[name].coordinate_bounds[0] for name in model.free])
-    upper = np.array([QUANTITIES[name].coordinate_bounds[1] for name in model.free])
-    largest_step = np.array([1.0 if QUANTITIES[name].solver_space == "log" else 0.25 * (QUANTITIES[name].bounds[1] - QUANTITIES[name].bounds[0])
-                             for name in model.free])
+    lower, upper, largest_step = _coordinate_limits(model)
     if box is not None:  # a trust region inside the bounds
         lower, upper = np.maximum(lower, box[0]), np.minimum(upper, box[1])
     held = np.array([name in hold for name in model.free])
@@ -121,12 +118,10 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
     converged = False
     steps = 0
     for steps in range(1, max_steps + 1):
-        # Quantities on a bound that the gradient pushes outward are held there (the active set).
-        span = upper - lower
-        active = ((z <= lower + 1e-9 * span) & (g > 0)) | ((z >= upper - 1e-9 * span) & (g < 0)) | held
+        active = _held_on_bounds(z, g, lower, upper) | held
         free = ~active
         H_free, g_free = H[np.ix_(free, free)], g[free]
-        decrement = 0.5 * float(g_free @ np.linalg.lstsq(H_free, g_free, rcond=1e-12)[0]) if free.any() else 0.0
+        decrement = _decrement(H, g, free)
         if decrement < tolerance:
             converged = True
             bound = [name for name, a, h in zip(model.free, active, held) if a and not h]
@@ -168,7 +163,7 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
 
 @dataclasses.dataclass
 class FitOutcome:
-    """What `fit_sky` found (see the report's keys in fit/fit_report.py)."""
+    """What `fit_sky` found (the report's keys: `fit.report.outcome_report`)."""
 
     parameters: AtmosphereParameters
     free: tuple[str, ...]
@@ -212,18 +207,32 @@ def _posterior(model: AccurateSkyModel, z) -> tuple[np.ndarray, np.ndarray]:
     return covariance, np.sqrt(np.maximum(np.diag(covariance), 0.0))
 
 
-def _newton_decrement(model: AccurateSkyModel, z, gradient) -> float:
-    """g^T H^-1 g / 2 over the quantities not held on a bound: the fall of Phi a Gauss-Newton step promises."""
-    J = model.jacobian(z)
-    H = J.T @ J
-    lower = np.array([QUANTITIES[name].coordinate_bounds[0] for name in model.free])
-    upper = np.array([QUANTITIES[name].coordinate_bounds[1] for name in model.free])
+def _coordinate_limits(model: AccurateSkyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, largest step) of the free quantities' solver coordinates."""
+    quantities = [QUANTITIES[name] for name in model.free]
+    return (np.array([q.coordinate_bounds[0] for q in quantities]), np.array([q.coordinate_bounds[1] for q in quantities]),
+            np.array([q.largest_step for q in quantities]))
+
+
+def _held_on_bounds(z, gradient, lower, upper) -> np.ndarray:
+    """The active set: coordinates on a bound that the gradient pushes outward."""
     span = upper - lower
-    free = ~(((z <= lower + 1e-9 * span) & (gradient > 0)) | ((z >= upper - 1e-9 * span) & (gradient < 0)))
+    return ((z <= lower + 1e-9 * span) & (gradient > 0)) | ((z >= upper - 1e-9 * span) & (gradient < 0))
+
+
+def _decrement(H, gradient, free) -> float:
+    """g^T H^-1 g / 2 over the `free` coordinates: the fall of Phi a Gauss-Newton step promises."""
     if not free.any():
         return 0.0
     g = np.asarray(gradient)[free]
     return 0.5 * float(g @ np.linalg.lstsq(H[np.ix_(free, free)], g, rcond=1e-12)[0])
+
+
+def _newton_decrement(model: AccurateSkyModel, z, gradient) -> float:
+    """`_decrement` at z with the Gauss-Newton matrix there, quantities held on a bound left out."""
+    J = model.jacobian(z)
+    lower, upper, _ = _coordinate_limits(model)
+    return _decrement(J.T @ J, gradient, ~_held_on_bounds(z, np.asarray(gradient), lower, upper))
 
 
 def _with_start(model: AccurateSkyModel, start: dict[str, float]) -> np.ndarray:
@@ -236,12 +245,7 @@ def _with_start(model: AccurateSkyModel, start: dict[str, float]) -> np.ndarray:
 
 def _implausible(model: AccurateSkyModel, z) -> list[str]:
     values = model.free_values(jnp.asarray(z))
-    out = []
-    for name in model.free:
-        low, high = QUANTITIES[name].clear_sky_range
-        if not low <= float(values[name]) <= high:
-            out.append(name)
-    return out
+    return [name for name in model.free if not QUANTITIES[name].is_clear_sky(values[name])]
 
 
 def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, relative: bool = False, white_balance: bool = False,
@@ -318,8 +322,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
 
         heldout_geometry = sky_coordinates(model.initial, heldout_obs.altitude_m, np.radians(heldout_obs.view_zenith_deg),
                                            np.radians(heldout_obs.sun_zenith_deg), np.radians(heldout_obs.azimuth_deg))
-    largest_step = np.array([1.0 if QUANTITIES[name].solver_space == "log" else 0.25 * (QUANTITIES[name].bounds[1] - QUANTITIES[name].bounds[0])
-                             for name in model.free])
+    _, _, largest_step = _coordinate_limits(model)
     radius = largest_step.copy()
     say(f"refresh 1: {model.reference_sizes} tables and their gradient at the current answer")
     tic = time.perf_counter()
@@ -416,8 +419,7 @@ def _first_stage(model, z0, max_steps, tolerance, say, label, follow) -> SolveRe
 def _uncertainties(model: AccurateSkyModel, z, covariance) -> tuple[dict[str, float], dict[str, dict[str, Any]]]:
     """Standard errors in each quantity's unit, and for each quantity whether the data or the prior determined it."""
     zj = jnp.asarray(z)
-    derivative = np.array([float(jax.grad(lambda t, i=i, name=name: QUANTITIES[name].value_of(t[i]))(zj)[i])
-                           for i, name in enumerate(model.free)])
+    derivative = np.array([QUANTITIES[name].value_derivative(z[i]) for i, name in enumerate(model.free)])
     std_errors = {name: float(abs(derivative[i]) * math.sqrt(max(covariance[i, i], 0.0))) for i, name in enumerate(model.free)}
     determined: dict[str, dict[str, Any]] = {}
     for i, name in enumerate(model.free):

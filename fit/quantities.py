@@ -90,6 +90,19 @@ class Quantity:
     def coordinate_of(self, value: float) -> float:
         return math.log(value) if self.solver_space == "log" else float(value)
 
+    def value_derivative(self, u) -> float:
+        """d value / d u at the solver coordinate u."""
+        return math.exp(float(u)) if self.solver_space == "log" else 1.0
+
+    def is_clear_sky(self, value: float) -> bool:
+        low, high = self.clear_sky_range
+        return low <= float(value) <= high
+
+    @property
+    def largest_step(self) -> float:
+        """The most one solver step moves this coordinate: a factor e for log quantities, a quarter of the range otherwise."""
+        return 1.0 if self.solver_space == "log" else 0.25 * (self.bounds[1] - self.bounds[0])
+
     @property
     def coordinate_bounds(self) -> tuple[float, float]:
         """The hard bounds in the solver's coordinate; the solver projects its steps onto them."""
@@ -106,37 +119,33 @@ class Quantity:
         return (self._space(value) - mean) / sd
 
 
-def _q(name, unit, bounds, space, clear, source, description) -> Quantity:
-    return Quantity(name, unit, bounds, space, clear, source, description)
-
-
 #: The registry: every fitted quantity, described once.
 QUANTITIES: dict[str, Quantity] = {q.name: q for q in (
-    _q("aerosol_optical_depth_550nm", "1", (1e-4, 3.0), "log", (0.02, 0.5),
+    Quantity("aerosol_optical_depth_550nm", "1", (1e-4, 3.0), "log", (0.02, 0.5),
        "AERONET clear-sky climatology (Holben et al. 2001): remote 0.02-0.05, continental 0.1-0.3, hazy 0.5",
        "vertical optical depth of the aerosols at 550 nm"),
-    _q("angstrom_exponent", "1", (-1.0, 4.0), "linear", (0.0, 2.2),
+    Quantity("angstrom_exponent", "1", (-1.0, 4.0), "linear", (0.0, 2.2),
        "AERONET (Eck et al. 1999): dust and sea salt 0-0.5, continental 1-1.5, smoke and urban up to 2.2",
        "alpha of tau_M(lambda) = AOD_550 (lambda / 550 nm)^-alpha"),
-    _q("aerosol_single_scattering_albedo", "1", (0.05, 1.0), "linear", (0.8, 0.99),
+    Quantity("aerosol_single_scattering_albedo", "1", (0.05, 1.0), "linear", (0.8, 0.99),
        "AERONET retrievals at 550 nm (Dubovik et al. 2002): 0.85-0.98; soot-rich smoke down to 0.8",
        "scattering / extinction of the aerosols"),
-    _q("mie_phase_g", "1", (-0.99, 0.99), "linear", (0.6, 0.8),
+    Quantity("mie_phase_g", "1", (-0.99, 0.99), "linear", (0.6, 0.8),
        "AERONET asymmetry parameter at 550 nm (Dubovik et al. 2002): 0.6-0.75",
        "Cornette-Shanks asymmetry g"),
-    _q("mie_scale_height_m", "m", (100.0, 20000.0), "log", (500.0, 3000.0),
+    Quantity("mie_scale_height_m", "m", (100.0, 20000.0), "log", (500.0, 3000.0),
        "boundary-layer aerosol, lidar profiles and OPAC (Hess et al. 1998): 0.5-3 km",
        "scale height H_M of exp(-h / H_M)"),
-    _q("rayleigh_scale_height_m", "m", (4000.0, 16000.0), "linear", (7300.0, 8700.0),
+    Quantity("rayleigh_scale_height_m", "m", (4000.0, 16000.0), "linear", (7300.0, 8700.0),
        "pressure scale height RT / Mg for mean tropospheric temperatures of 250-297 K",
        "scale height H_R of exp(-h / H_R)"),
-    _q("surface_pressure_pa", "Pa", (2e4, 1.5e5), "log", (97000.0, 104500.0),
+    Quantity("surface_pressure_pa", "Pa", (2e4, 1.5e5), "log", (97000.0, 104500.0),
        "sea-level pressure of weather systems (WMO records 87-108 kPa)",
        "pressure at the ground: the Rayleigh optical depth is proportional to it"),
-    _q("ozone_column_du", "DU", (20.0, 1500.0), "log", (220.0, 460.0),
+    Quantity("ozone_column_du", "DU", (20.0, 1500.0), "log", (220.0, 460.0),
        "total ozone, TOMS/OMI climatology: 220-460 DU outside the ozone hole",
        "total ozone column (1 DU = 2.687e20 molecules m^-2)"),
-    _q("ground_albedo", "1", (1e-4, 0.9999), "logit", (0.04, 0.5),
+    Quantity("ground_albedo", "1", (1e-4, 0.9999), "logit", (0.04, 0.5),
        "MODIS white-sky albedo: ocean 0.06, forest 0.1-0.15, crops and desert 0.15-0.4 (snow, up to 0.9, needs --prior)",
        "Lambertian albedo of the ground (grey)"),
 )}

@@ -461,7 +461,7 @@ def outcome_report(outcome, samples) -> dict[str, Any]:
         low, high = q.clear_sky_range
         quantities[name] = {
             "value": value, "unit": q.unit, "initial": outcome.initial_quantities[name], "std_error": outcome.std_errors[name],
-            "clear_sky_range": [low, high], "inside_clear_sky_range": bool(low <= value <= high), "range_source": q.source,
+            "clear_sky_range": [low, high], "inside_clear_sky_range": q.is_clear_sky(value), "range_source": q.source,
             "determined_by": outcome.determined_by[name]["by"],
             "posterior_over_prior_sd": outcome.determined_by[name]["posterior_over_prior_sd"],
         }
