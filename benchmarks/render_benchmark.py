@@ -34,7 +34,7 @@ TARGET_S = 1.0
 
 
 def scenes(radius_m: float) -> list[tuple[str, object, dict]]:
-    from render.cameras import Camera
+    from atmos_warp.cameras import Camera
 
     return [
         (

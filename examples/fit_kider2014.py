@@ -18,7 +18,7 @@ from example_support import REPOSITORY  # noqa: F401  (sets the import path)
 
 import argparse  # noqa: E402
 
-from atmos_warp.cli import main as atmos_warp  # noqa: E402
+from app.cli import main as atmos_warp  # noqa: E402
 from fit.samples import read_kider2014, write_samples_csv  # noqa: E402
 
 

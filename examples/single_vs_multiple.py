@@ -23,7 +23,7 @@ from example_support import example_arguments, save  # noqa: E402  (sets the imp
 
 from atmos_warp.cache import cached_tables  # noqa: E402
 from atmos_warp.parameters import earth  # noqa: E402
-from render.cameras import Camera  # noqa: E402
+from atmos_warp.cameras import Camera  # noqa: E402
 from render.image import render_single_vs_multiple  # noqa: E402
 
 

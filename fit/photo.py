@@ -1,7 +1,7 @@
 """Turning a photograph of the sky into sky samples for a fit.
 
 The photograph is assumed to be linear sRGB (an HDR EXR, or an 8-bit PNG/JPEG that
-`render.image_io.read_image` has decoded to linear), with an unknown exposure; the camera
+`atmos_warp.image_io.read_image` has decoded to linear), with an unknown exposure; the camera
 model says which direction each pixel sees. `photo_to_samples` does four things:
 
 1. **The sun.** From exactly one of: a pixel (`sun_pixel`), angles (`sun_zenith_deg` +
@@ -65,7 +65,7 @@ from scipy import ndimage
 from atmos_warp.errors import InputFileError, OptionError
 
 from .samples import RGB_CHANNELS, SkySamples, wrap_azimuth_deg
-from .sun_position import sun_zenith_azimuth_deg
+from atmos_warp.sun_position import sun_zenith_azimuth_deg
 
 #: The mask rules, in the order in which they claim a pixel (see the module text).
 REASONS = ("nonfinite", "outside_camera", "user_mask", "below_horizon", "sun_disc", "clipped", "non_sky")
@@ -416,7 +416,7 @@ def _user_mask_keep(user_mask, height: int, width: int) -> np.ndarray:
     """
     source = "user mask"
     if isinstance(user_mask, (str, os.PathLike)):
-        from render.image_io import read_image
+        from atmos_warp.image_io import read_image
 
         source = f"user mask {user_mask}"
         mask = read_image(user_mask).rgb.mean(axis=-1) > 0.5
@@ -646,8 +646,8 @@ def photo_to_samples(
 ) -> PhotoSamples:
     """Find the sun, mask everything that is not clear sky, and draw `n_samples` RGB sky samples (module text).
 
-    `image` is a `render.image_io.LoadedImage` (or an (H, W, 3) linear array, taken as HDR);
-    `camera` a `render.cameras.Camera` of the photo's size. The sun comes from exactly one of
+    `image` is a `atmos_warp.image_io.LoadedImage` (or an (H, W, 3) linear array, taken as HDR);
+    `camera` a `atmos_warp.cameras.Camera` of the photo's size. The sun comes from exactly one of
     `sun_pixel` (continuous (col, row), pixel centres at +0.5), `sun_zenith_deg` +
     `sun_azimuth_deg` (compass, world frame), `time` (ISO 8601 with offset) + `lat` + `lon`,
     or is found in the image; `heading_deg` (with the compass options) is the true heading of
@@ -752,7 +752,7 @@ def save_mask_png(path, photo_samples: PhotoSamples, rgb) -> None:
     sun_disc yellow, clipped magenta, nonfinite cyan, user_mask orange, outside_camera black.
     Samples are green dots (3x3 pixels); the sun's pixel, if any, is a white cross.
     """
-    from render.image_io import auto_exposure, tonemap_to_srgb8, write_png
+    from atmos_warp.image_io import auto_exposure, tonemap_to_srgb8, write_png
 
     rgb = np.asarray(getattr(rgb, "rgb", rgb))
     sky = photo_samples.sky_mask

@@ -67,10 +67,10 @@ def write_fit_outputs(output_json_path, result, samples, photo=None, *, photo_im
     """Write the parameters, the report and the two pictures of a fit (module text); returns their paths.
 
     `samples` must be the samples that were fitted (same order: the report pairs them with
-    `result.model_values_final`). `photo`: for a photo fit, what `fit.cli.photo_samples`
+    `result.model_values_final`). `photo`: for a photo fit, what `app.fit_command.photo_samples`
     returns per photo, a (PhotoSamples, image, camera) tuple, or a list of them (one row of
     image panels each); or a bare PhotoSamples, with `photo_image` (optional) the photograph,
-    an (H, W, 3) linear array or a `render.image_io.LoadedImage`.
+    an (H, W, 3) linear array or a `atmos_warp.image_io.LoadedImage`.
     """
     paths = output_paths(output_json_path)
     result.parameters.save(paths["parameters"])

@@ -1,6 +1,6 @@
 """Images of a precomputed atmosphere: skies, sunsets, planets from orbit, seas; HDR out.
 
-`render_image(tables, camera, ...)` renders what a camera (render/cameras.py: pinhole,
+`render_image(tables, camera, ...)` renders what a camera (atmos_warp/cameras.py: pinhole,
 fisheye, equirect) sees, on Warp's CPU backend, one thread per pixel (render/image_kernels.py
 holds the kernel and its derivations). Every pixel is a few lookups in the tables, with
 Bruneton 2017's rendering functions:
@@ -47,8 +47,8 @@ from atmos_warp.spectrum import conversion_method, spectral_radiance_to_linear_s
 from atmos_warp.tables import AtmosphereTables
 
 from . import image_kernels
-from .cameras import Camera, direction_from_zenith_azimuth
-from .image_io import write_hdr_and_preview
+from atmos_warp.cameras import Camera, direction_from_zenith_azimuth
+from atmos_warp.image_io import write_hdr_and_preview
 
 GROUND_MODELS = {"albedo": 0, "water": 1}
 

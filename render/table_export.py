@@ -19,7 +19,7 @@ import numpy as np
 from atmos_warp.atomic_io import write_text_atomic
 from atmos_warp.tables import AtmosphereTables
 
-from .image_io import write_hdr_and_preview
+from atmos_warp.image_io import write_hdr_and_preview
 
 
 def _as_images(tables: AtmosphereTables) -> dict[str, np.ndarray]:

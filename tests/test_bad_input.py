@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from atmos_warp.cli import main
+from app.cli import main
 from atmos_warp.parameters import earth
 
 
@@ -128,7 +128,7 @@ def test_corrupt_tables_file(capsys, tmp_path, params_file, queries):
 def test_radiance_end_to_end_and_console_script(tmp_path, params_file, queries):
     """The installed command, as a user runs it; and an error without traceback from it."""
     out = tmp_path / "r.csv"
-    command = [sys.executable, "-m", "atmos_warp.cli", "radiance", "--params", str(params_file), "--size", "tiny", "--no-cache", "--in", str(queries), "-o", str(out)]
+    command = [sys.executable, "-m", "app.cli", "radiance", "--params", str(params_file), "--size", "tiny", "--no-cache", "--in", str(queries), "-o", str(out)]
     done = subprocess.run(command, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     header = out.read_text().splitlines()[0].split(",")
@@ -143,7 +143,7 @@ def test_radiance_end_to_end_and_console_script(tmp_path, params_file, queries):
 @pytest.fixture(scope="module")
 def sky_photo(tmp_path_factory):
     """A small synthetic equirect sky: smooth gradient above the horizon, dark ground below."""
-    from render.image_io import write_exr
+    from atmos_warp.image_io import write_exr
 
     height, width = 64, 128
     rows = (np.arange(height) + 0.5) / height
@@ -170,7 +170,7 @@ def test_truncated_and_corrupt_photos(capsys, tmp_path, sky_photo):
 
 
 def test_photo_with_no_usable_sky(capsys, tmp_path):
-    from render.image_io import write_exr
+    from atmos_warp.image_io import write_exr
 
     dark = tmp_path / "night.exr"
     write_exr(dark, np.zeros((32, 64, 3), dtype=np.float32))
@@ -182,8 +182,8 @@ def test_photo_with_no_usable_sky(capsys, tmp_path):
 
 def test_photo_nan_pixels_are_masked_and_counted(tmp_path, sky_photo):
     from fit.photo import photo_to_samples
-    from render.cameras import Camera
-    from render.image_io import read_image
+    from atmos_warp.cameras import Camera
+    from atmos_warp.image_io import read_image
 
     image = read_image(sky_photo)
     rgb = image.rgb.copy()

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from atmos_warp.errors import OptionError
-from render.cameras import (
+from atmos_warp.cameras import (
     CAMERA_MODELS,
     Camera,
     direction_from_zenith_azimuth,

@@ -2,7 +2,7 @@
 
 import json
 
-from atmos_warp.demo import BUNDLED_PHOTO, run_demo
+from app.demo import BUNDLED_PHOTO, run_demo
 
 
 def test_demo_produces_the_report_and_its_pictures(tmp_path, monkeypatch):

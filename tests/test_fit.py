@@ -393,9 +393,9 @@ def test_the_fitted_sky_of_a_photo_residual_is_the_renderers_picture_of_the_fit(
     from fit.photo import photo_to_samples
     from fit.report import PhotoView, model_sky_colours
     from fit.solve import FitResult
-    from render.cameras import Camera
+    from atmos_warp.cameras import Camera
     from render.image import render_image
-    from render.image_io import LoadedImage
+    from atmos_warp.image_io import LoadedImage
 
     parameters = earth().replace(mie_phase_g=0.7)
     camera = Camera("equirect", 96, 48)

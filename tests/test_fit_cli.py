@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from atmos_warp.cli import main
+from app.cli import main
 from atmos_warp.parameters import AtmosphereParameters, earth
-from fit.cli import evaluate_objective
+from app.fit_command import evaluate_objective
 from fit.quantities import EARTH_PRIOR, QuantityMap
 from fit.samples import SkySamples, write_samples_csv
 

@@ -12,8 +12,8 @@ from PIL import Image
 
 from atmos_warp.errors import InputFileError, OptionError
 from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS, srgb_decode, srgb_encode
-from render import image_io
-from render.image_io import (
+from atmos_warp import image_io
+from atmos_warp.image_io import (
     PREVIEW_EXPOSURE_KEY,
     auto_exposure,
     metadata_from_header,

@@ -10,7 +10,7 @@ import time
 def interrupted_run(arguments, env, wait_for="transmittance:"):
     """Start the CLI, wait until the precompute is under way, send SIGINT to its process group."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "atmos_warp.cli", *arguments],
+        [sys.executable, "-m", "app.cli", *arguments],
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         text=True,

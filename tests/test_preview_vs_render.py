@@ -61,7 +61,7 @@ import pytest
 from atmos_warp.parameters import earth
 from atmos_warp.precompute import precompute_tables
 from render import preview
-from render.cameras import Camera
+from atmos_warp.cameras import Camera
 from render.image import render_image
 
 WIDTH, HEIGHT = 200, 150

@@ -9,7 +9,7 @@ import pytest
 
 from atmos_warp.errors import InputFileError, OptionError
 from fit.samples import SkySamples, concatenate, read_kider2014, read_samples_csv, write_samples_csv
-from fit.sun_position import sun_zenith_azimuth_deg
+from atmos_warp.sun_position import sun_zenith_azimuth_deg
 
 KIDER_SAMPLES = Path("/work/shared/data/kider2014/samples_2013-09-24.csv")
 needs_kider = pytest.mark.skipif(not KIDER_SAMPLES.exists(), reason="Kider 2014 data not available")

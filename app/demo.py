@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputFileError
+from atmos_warp.errors import InputFileError
 
 BUNDLED_PHOTO = Path(__file__).resolve().parents[1] / "examples" / "data" / "venice_sunset_1k.exr"
 
@@ -75,7 +75,7 @@ def _stacked(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
 
 def residual_picture(observed: np.ndarray, model: np.ndarray, sky: np.ndarray, limit: float = 0.5) -> tuple[np.ndarray, float]:
     """Relative difference (model - observed)/observed of luminance on sky pixels, blue-white-red; grey elsewhere."""
-    from .spectrum import linear_srgb_to_luminance
+    from atmos_warp.spectrum import linear_srgb_to_luminance
 
     y_observed = linear_srgb_to_luminance(observed)
     y_model = linear_srgb_to_luminance(model)
@@ -101,14 +101,14 @@ def run_demo(
     from fit.photo import photo_to_samples, save_mask_png
     from fit.report import write_fit_outputs
     from fit.solve import fit_atmosphere
-    from render.cameras import Camera
+    from atmos_warp.cameras import Camera
     from render.image import render_image, render_single_vs_multiple, write_render
-    from render.image_io import auto_exposure, read_image, tonemap_to_srgb8, write_png
+    from atmos_warp.image_io import auto_exposure, read_image, tonemap_to_srgb8, write_png
 
-    from .atomic_io import ensure_writable_folder, write_text_atomic
-    from .cache import cached_tables
-    from .parameters import earth
-    from .precompute import print_progress
+    from atmos_warp.atomic_io import ensure_writable_folder, write_text_atomic
+    from atmos_warp.cache import cached_tables
+    from atmos_warp.parameters import earth
+    from atmos_warp.precompute import print_progress
 
     watch = Stopwatch(quiet)
     output = Path(output)

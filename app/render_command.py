@@ -56,7 +56,7 @@ def sun_from_options(args: argparse.Namespace, default_zenith_deg: float) -> tup
             raise OptionError("give either --sun-zenith/--sun-azimuth or --time/--lat/--lon, not both")
         if args.lat is None or args.lon is None:
             raise OptionError("--time needs --lat and --lon")
-        from fit.sun_position import sun_zenith_azimuth_deg
+        from atmos_warp.sun_position import sun_zenith_azimuth_deg
 
         return sun_zenith_azimuth_deg(args.time, args.lat, args.lon)
     zenith = default_zenith_deg if args.sun_zenith is None else args.sun_zenith
@@ -70,10 +70,10 @@ def sun_from_options(args: argparse.Namespace, default_zenith_deg: float) -> tup
 
 def command_render(args: argparse.Namespace) -> None:
     from atmos_warp.atomic_io import ensure_writable_folder
-    from atmos_warp.cli import load_parameters, tables_for
+    from .options import load_parameters, tables_for
 
-    from .cameras import Camera
-    from .image import render_image, write_render
+    from atmos_warp.cameras import Camera
+    from render.image import render_image, write_render
 
     if args.output.suffix.lower() != ".exr":
         raise OptionError(f"-o {args.output}: the output is an OpenEXR file and must end in .exr (a PNG is written beside it)")
@@ -115,7 +115,7 @@ def preview_tables(tables) -> dict[str, np.ndarray]:
 
 
 def command_preview(args: argparse.Namespace) -> None:
-    from atmos_warp.cli import load_parameters, tables_for
+    from .options import load_parameters, tables_for
 
     parameters = load_parameters(args)
     tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
@@ -125,8 +125,8 @@ def command_preview(args: argparse.Namespace) -> None:
         from atmos_warp.atomic_io import ensure_writable_folder
 
         ensure_writable_folder(args.output)
-        from .image_io import write_png
-        from .preview import render_preview_frame
+        from atmos_warp.image_io import write_png
+        from render.preview import render_preview_frame
 
         width, height = parse_image_size(args.frame_size)
         sun_zenith = math.radians(args.sun_zenith)
@@ -152,7 +152,7 @@ def command_preview(args: argparse.Namespace) -> None:
         raise OptionError("no display for the preview window: run it under a desktop or `xvfb-run`, or use --offscreen -o frame.png")
     from atmos_warp.cache import cached_tables
 
-    from .preview import run_viewer
+    from render.preview import run_viewer
 
     report = run_viewer(
         args.params if args.params else None,
@@ -165,7 +165,7 @@ def command_preview(args: argparse.Namespace) -> None:
 
 
 def add_subcommands(commands) -> None:
-    from atmos_warp.cli import add_parameters_options, add_table_options, add_wavelengths_option
+    from .options import add_parameters_options, add_table_options, add_wavelengths_option
 
     p = commands.add_parser("render", help="render an HDR image (EXR + PNG) of the sky or the planet")
     add_parameters_options(p)

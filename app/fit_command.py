@@ -1,4 +1,4 @@
-"""`atmos-warp fit`: atmosphere parameters from sky samples (CSV) or photographs.
+"""`atmos-warp fit` and `atmos-warp validate`: atmosphere parameters from sky samples (CSV) or photographs.
 
 Heavy imports (JAX, optimistix, Warp) happen inside the handler, so the parser stays fast.
 """
@@ -12,9 +12,9 @@ from pathlib import Path
 
 from atmos_warp.errors import OptionError
 
-from .plausibility import PRIORS
-from .quantities import DEFAULT_FREE as FREE_QUANTITIES
-from .quantities import QUANTITIES
+from fit.plausibility import PRIORS
+from fit.quantities import DEFAULT_FREE as FREE_QUANTITIES
+from fit.quantities import QUANTITIES
 
 DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
 
@@ -37,11 +37,11 @@ def _per_photo(values: list | None, name: str, n_photos: int) -> list:
 
 def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     """Sky samples of every --photo (one group each), and the PhotoSamples for the residual images."""
-    from render.cameras import Camera
-    from render.image_io import read_image
+    from atmos_warp.cameras import Camera
+    from atmos_warp.image_io import read_image
 
-    from .photo import photo_to_samples
-    from .samples import concatenate
+    from fit.photo import photo_to_samples
+    from fit.samples import concatenate
 
     n = len(args.photo)
     pixels = _per_photo(args.sun_pixel, "--sun-pixel", n)
@@ -82,7 +82,7 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
 
 def write_photo_masks(output: Path, photos: list) -> list[Path]:
     """FITTED.mask.png (FITTED.mask<i>.png for several photos): written with the fit's outputs, never before."""
-    from .photo import save_mask_png
+    from fit.photo import save_mask_png
 
     paths = []
     for index, (result, image, _) in enumerate(photos):
@@ -109,7 +109,7 @@ def _check_sun_within_tables(samples, parameters) -> None:
 
 def command_fit(args: argparse.Namespace) -> None:
     from atmos_warp.atomic_io import ensure_writable_folder
-    from atmos_warp.cli import load_parameters
+    from .options import load_parameters
     from atmos_warp.parameters import AtmosphereParameters
 
     if bool(args.samples) == bool(args.photo):
@@ -122,7 +122,7 @@ def command_fit(args: argparse.Namespace) -> None:
         ensure_writable_folder(args.output)
     quantities = args.engine == "quantities"
     if quantities:
-        from .quantities import load_prior, parse_free
+        from fit.quantities import load_prior, parse_free
 
         free = parse_free(args.free or ",".join(FREE_QUANTITIES))  # checked before any work
         prior = load_prior(args.prior or "earth")
@@ -139,7 +139,7 @@ def command_fit(args: argparse.Namespace) -> None:
             args.output = Path("fit.json")
         samples, photos = photo_samples(args)
     else:
-        from .samples import concatenate, read_samples_csv
+        from fit.samples import concatenate, read_samples_csv
 
         samples = concatenate([read_samples_csv(path, group=index) for index, path in enumerate(args.samples)])
         photos = []
@@ -159,7 +159,7 @@ def command_fit(args: argparse.Namespace) -> None:
 
 def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
     """The BFGS fit of kernel keys on `small` tables (fit/solve.py)."""
-    from .solve import evaluate_loss_and_gradient, fit_atmosphere
+    from fit.solve import evaluate_loss_and_gradient, fit_atmosphere
 
     sizes = args.table_size or "small"
     if args.evaluate:
@@ -168,7 +168,7 @@ def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
         )
         print(json.dumps({"loss": loss, "gradient": gradient}, indent=2))
         return
-    from .report import write_fit_outputs
+    from fit.report import write_fit_outputs
 
     def progress(step: int, loss: float, seconds: float) -> None:
         if not args.quiet:
@@ -185,7 +185,7 @@ def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
     )
     for path in written.values():
         print(f"  wrote {path}", file=sys.stderr)
-    from .plausibility import implausible_summary
+    from fit.plausibility import implausible_summary
 
     implausible = implausible_summary(json.loads(written["report"].read_text()))
     if implausible:
@@ -200,7 +200,7 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
     if args.holdout_group is not None or args.holdout_fraction is not None:
         if args.holdout_group is not None and args.holdout_fraction is not None:
             raise OptionError("give --holdout-group or --holdout-fraction, not both")
-        from .samples import split_holdout
+        from fit.samples import split_holdout
 
         groups = None
         if args.holdout_group is not None:
@@ -214,8 +214,8 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
     if args.evaluate:
         print(json.dumps(evaluate_objective(fitted_samples, initial, free, **options), indent=2))
         return
-    from .least_squares import fit_sky
-    from .report import outcome_summary_line, write_outcome_outputs
+    from fit.least_squares import fit_sky
+    from fit.report import outcome_summary_line, write_outcome_outputs
 
     def progress(message: str) -> None:
         if not args.quiet:
@@ -243,7 +243,7 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
 
 def evaluate_objective(samples, initial, free, precision: str = "float32", **options) -> dict:
     """The fit's objective at the initial atmosphere and its gradient with respect to each free quantity, in its unit."""
-    from .accurate_model import AccurateSkyModel
+    from fit.accurate_model import AccurateSkyModel
 
     reference = options.pop("reference_sizes")
     model = AccurateSkyModel(samples, initial, free, **options, reference_sizes=reference, precision=precision)
@@ -252,6 +252,54 @@ def evaluate_objective(samples, initial, free, precision: str = "float32", **opt
     return {"objective": objective, "gradient": out, "units": {name: f"per {QUANTITIES[name].unit}" for name in free},
             "quantities": {name: model.quantities.initial[name] for name in free},
             "note": f"on the {options['coarse_sizes']} tables without a correction (the fit's first stage)"}
+
+
+def command_validate(args) -> None:
+    """`atmos-warp validate`: fit.validate.predict on other samples; VALIDATION.json and VALIDATION.png (observed against predicted along view zenith)."""
+    from atmos_warp.atomic_io import ensure_writable_folder, write_text_atomic
+    from atmos_warp.parameters import AtmosphereParameters
+
+    import numpy as np
+
+    from fit.report import _channel_colours, _save_figure
+    from fit.validate import predict
+
+    if bool(args.samples) == bool(args.photo):
+        raise OptionError("give sky samples (SAMPLES.csv ...) or --photo PHOTO, not both and not neither")
+    if args.photo and not args.camera:
+        raise OptionError("--photo needs --camera (equirect, fisheye-equidistant, fisheye-equisolid or pinhole)")
+    output = Path(args.output)
+    if output.suffix.lower() != ".json":
+        raise OptionError(f"-o {output}: give a .json path (the plot goes beside it as .png)")
+    ensure_writable_folder(output)
+    parameters = AtmosphereParameters.load(args.fitted)
+    relative = args.relative or bool(args.photo)
+    if args.photo:
+        samples, _ = photo_samples(args)
+    else:
+        from fit.samples import concatenate, read_samples_csv
+
+        samples = concatenate([read_samples_csv(path, group=index) for index, path in enumerate(args.samples)])
+    result = predict(parameters, samples, relative=relative, white_balance=args.white_balance, sizes=args.table_size, orders=args.orders)
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(7, 4))
+    observed = np.asarray(samples.values)
+    for index, (channel, colour) in enumerate(zip(samples.channels, _channel_colours(samples.channels))):
+        axis.scatter(samples.view_zenith_deg, observed[:, index], s=8, color=colour, alpha=0.5, label=f"{channel} observed")
+        axis.scatter(samples.view_zenith_deg, result["model_values"][:, index], s=8, color=colour, marker="x", label=f"{channel} predicted")
+    axis.set_yscale("log")
+    axis.set_xlabel("view zenith (deg)")
+    axis.set_ylabel("radiance" if not relative else "colour (exposure solved)")
+    rms = ", ".join(f"{k} {100 * v:.1f} %" for k, v in result["rel_rms"].items())
+    axis.set_title(f"{Path(args.fitted).name} on {result['n_samples']} samples: relative RMS {rms}", fontsize=9)
+    axis.legend(fontsize=6, ncol=2)
+    report = {key: value for key, value in result.items() if key != "model_values"}
+    report.update(fitted=str(args.fitted), samples=[str(p) for p in (args.samples or args.photo)], relative=relative)
+    write_text_atomic(output, json.dumps(report, indent=2) + "\n")
+    _save_figure(figure, output.with_suffix(".png"))
+    print(f"validate: {result['n_samples']} samples, relative RMS {rms}", file=sys.stderr)
+    print(f"  wrote {output}\n  wrote {output.with_suffix('.png')}", file=sys.stderr)
 
 
 def _add_photo_options(p) -> None:
@@ -274,7 +322,7 @@ def _add_photo_options(p) -> None:
 
 
 def add_subcommands(commands) -> None:
-    from atmos_warp.cli import add_parameters_options
+    from .options import add_parameters_options
 
     p = commands.add_parser("fit", help="fit atmosphere parameters to sky samples (CSV) or photos")
     p.add_argument("samples", nargs="*", type=Path, help="sky samples CSV file(s), each one group (one sun, one exposure)")
@@ -299,8 +347,6 @@ def add_subcommands(commands) -> None:
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")
     p.add_argument("-o", "--output", type=Path, help="FITTED.json (report and plots beside it)")
     p.set_defaults(handler=command_fit)
-
-    from .validate import command_validate
 
     v = commands.add_parser("validate", help="the error of a fitted atmosphere on sky samples (CSV) or photos it was not fitted to")
     v.add_argument("fitted", type=Path, help="FITTED.json (the parameters a fit wrote)")

@@ -1,0 +1,148 @@
+"""The `atmos-warp` command: its parser, `main`, and the table commands (params, precompute, radiance).
+
+The `app` package is the application layer over atmos_warp, fit and render, and the only one that
+imports them all; `fit` and `render` import only `atmos_warp`, which imports neither. Heavy
+modules are imported inside the handlers, so that `atmos-warp params` does not load JAX or
+OpenGL. User mistakes raise AtmosWarpError subclasses; they are printed on one line and exit
+with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from atmos_warp.errors import AtmosWarpError, OptionError
+
+from . import demo, fit_command, render_command
+from .options import (
+    add_parameters_options,
+    add_table_options,
+    add_wavelengths_option,
+    load_parameters,
+    progress_printer,
+    tables_for,
+    wavelength_label,
+)
+
+EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+# ------------------------------------------------------------------------------ commands
+def command_params(args: argparse.Namespace) -> None:
+    parameters = load_parameters(args)
+    if args.output:
+        parameters.save(args.output)
+        print(f"parameters written to {args.output}", file=sys.stderr)
+    else:
+        print(parameters.to_json())
+
+
+def command_precompute(args: argparse.Namespace) -> None:
+    from atmos_warp.precompute import AtmospherePrecomputation
+
+    parameters = load_parameters(args)
+    from atmos_warp.atomic_io import ensure_writable_folder
+
+    ensure_writable_folder(args.output)
+    precomputation = AtmospherePrecomputation(parameters, args.table_size, args.orders, progress=progress_printer(args.quiet))
+    tables = precomputation.run().tables()
+    tables.save(args.output)
+    total = sum(tables.timings_s.values())
+    print(f"tables written to {args.output} ({total:.1f} s)", file=sys.stderr)
+    if args.export_exr:
+        from render.table_export import export_tables_as_exr
+
+        written = export_tables_as_exr(tables, args.export_exr)
+        print(f"tables exported to {args.export_exr} ({len(written)} files: EXR, PNG previews, manifest.json)", file=sys.stderr)
+
+
+QUERY_COLUMNS = ("altitude_m", "view_zenith_deg", "sun_zenith_deg", "azimuth_deg")
+
+
+def command_radiance(args: argparse.Namespace) -> None:
+    from atmos_warp.atomic_io import ensure_writable_folder
+    from atmos_warp.csv_table import read_numeric_csv, write_numeric_csv
+    from atmos_warp.lookups import TableLookup
+
+    parameters = load_parameters(args)
+    queries = read_numeric_csv(args.input, "radiance queries", QUERY_COLUMNS)
+    for name, low, high in (("altitude_m", -500.0, 1e9), ("view_zenith_deg", 0.0, 180.0), ("sun_zenith_deg", 0.0, 180.0)):
+        bad = np.flatnonzero((queries[name] < low) | (queries[name] > high))
+        if bad.size:
+            raise OptionError(
+                f"{args.input} line {bad[0] + 2}, column {name}: {queries[name][bad[0]]!r} is out of range [{low:g}, {high:g}]"
+            )
+    ensure_writable_folder(args.output)
+    tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
+    radiance, transmittance = TableLookup(tables).sky_radiance(
+        np.maximum(queries["altitude_m"], 0.0),
+        np.radians(queries["view_zenith_deg"]),
+        np.radians(queries["sun_zenith_deg"]),
+        np.radians(queries["azimuth_deg"]),
+    )
+    columns = {name: queries[name] for name in QUERY_COLUMNS}
+    for index, wavelength in enumerate(parameters.wavelengths_nm):
+        columns[f"L_{wavelength_label(wavelength)}"] = radiance[:, index]
+    for index, wavelength in enumerate(parameters.wavelengths_nm):
+        columns[f"T_{wavelength_label(wavelength)}"] = transmittance[:, index]
+    write_numeric_csv(args.output, columns)
+    print(f"{len(radiance)} radiances written to {args.output}", file=sys.stderr)
+
+
+# ------------------------------------------------------------------------------ parser
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="atmos-warp",
+        description="Differentiable precomputed atmospheric scattering (Bruneton & Neyret) in NVIDIA Warp.",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress messages")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = commands.add_parser("params", help="print (or write) atmosphere parameters as JSON")
+    add_parameters_options(p)
+    add_wavelengths_option(p)
+    p.add_argument("-o", "--output", type=Path, help="write to this file instead of printing")
+    p.set_defaults(handler=command_params)
+
+    p = commands.add_parser("precompute", help="precompute the tables (.npz with a manifest)")
+    add_parameters_options(p)
+    add_wavelengths_option(p)
+    add_table_options(p, default_size="bruneton")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output .npz")
+    p.add_argument("--export-exr", type=Path, metavar="FOLDER", help="also write every table as EXR images (for engines)")
+    p.set_defaults(handler=command_precompute)
+
+    p = commands.add_parser("radiance", help="sky radiance and transmittance for a CSV of view/sun directions")
+    add_parameters_options(p)
+    add_wavelengths_option(p)
+    add_table_options(p, default_size="bruneton", with_source=True)
+    p.add_argument("--in", dest="input", type=Path, required=True, help=f"CSV with columns {', '.join(QUERY_COLUMNS)}")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output CSV (adds L_<nm> and T_<nm>)")
+    p.set_defaults(handler=command_radiance)
+
+    for module in (fit_command, render_command, demo):
+        module.add_subcommands(commands)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.handler(args)
+    except AtmosWarpError as error:
+        print(f"atmos-warp {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print(f"atmos-warp {args.command}: interrupted; no partial output was left", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
