@@ -38,4 +38,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -c constraints.txt -e ".[test]"
+# Compile the Warp kernels into the kernel cache now ($WARP_CACHE_PATH, else Warp's default), so the
+# first fit or render does not spend a minute compiling them.
+.venv/bin/python -m app.compile_kernels
 echo "setup.sh: ready (.venv/bin/atmos-warp, .venv/bin/python -m pytest)" >&2
