@@ -1,4 +1,4 @@
-"""Benchmark of the real-time OpenGL preview (render/preview.py): offscreen frames per second.
+"""Benchmark of the real-time OpenGL preview (render/preview/): offscreen frames per second.
 
     .venv/bin/python benchmarks/preview_benchmark.py [--size bruneton|small] [--frames 30]
         [--width 800] [--height 600] [--render-scales 1 0.75 0.5] [--json out.json]
@@ -15,7 +15,7 @@ per second:
   50 deg field of view: day side, night side, the limb, and empty space.
 
 `render_scale` s shades round(800 s) x round(600 s) pixels and upscales them bilinearly to the
-800x600 output (see render/preview.py); 1 shades every output pixel (offscreen frames' default),
+800x600 output (see render/preview/); 1 shades every output pixel (offscreen frames' default),
 0.5 is the interactive viewer's default.
 
 Prints one table (stage, size, scale, seconds, ratio). Per view: `setup` is the first frame (EGL

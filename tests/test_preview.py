@@ -1,4 +1,4 @@
-"""The OpenGL preview (render/preview.py) against expectations computed in numpy.
+"""The OpenGL preview (render/preview/) against expectations computed in numpy.
 
 Every table here is synthetic, built in the test, so the expected pixels are known:
 

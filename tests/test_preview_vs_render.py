@@ -1,4 +1,4 @@
-"""The OpenGL preview (render/preview.py) against the Warp image renderer (render/image.py).
+"""The OpenGL preview (render/preview/) against the Warp image renderer (render/image.py).
 
 Both renderers shade the same view rays with Bruneton's rendering functions from the same
 precomputed tables (small Earth tables, 4 orders), so for one camera and one Sun their frames
@@ -73,7 +73,7 @@ MAX_LEVELS = 6
 #: At most this share of the whole frame (edges included) may differ by more than MAX_LEVELS.
 EDGE_SHARE = 0.005
 #: The ground camera: a 10 m mast (the preview's float32 km positions resolve ~0.5 m, so
-#: views from less than a few metres are precision limited by design, see preview.py).
+#: views from less than a few metres are precision limited by design, see render/preview/).
 GROUND_ALTITUDE_M = 10.0
 SUN_AZIMUTH_DEG = 135.0
 

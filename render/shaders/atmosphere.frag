@@ -14,7 +14,7 @@
 //   SPACE   it misses the atmosphere (camera in space): black, and the unattenuated solar disc.
 //
 // A frame is four full-screen passes of this file, compiled once per pass with PASS_* defined
-// (render/preview.py inserts the #define after the #version line):
+// (render/preview/ inserts the #define after the #version line):
 //   PASS_CLASSIFY  decides each pixel's kind and writes it as the pixel's depth (no colour);
 //   PASS_GROUND, PASS_SKY, PASS_SPACE  draw at the depth of their kind with GL_EQUAL and
 //           early fragment tests, so each pixel is shaded once, by the code of its kind only.
@@ -27,7 +27,7 @@
 // kLengthUnitInMeters = 1000); the camera position is given relative to the planet centre, in
 // km, with its altitude above the ground from float64 (camera_altitude), whence the
 // cancellation-free r^2 - R^2 = h (2 R + h) that decides the horizon (see
-// atmosphere_functions.glsl). Directions are in the world frame of render/preview.py (x east,
+// atmosphere_functions.glsl). Directions are in the world frame of render/preview/ (x east,
 // y north, z up at the ground point below the world origin, docs/conventions.md).
 
 #if !defined(PASS_CLASSIFY)

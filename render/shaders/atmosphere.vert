@@ -8,7 +8,7 @@
 //
 // pass_depth is the normalised device z of the triangle: the shading passes of atmosphere.frag
 // draw at the depth the classification pass wrote for their kind of pixel and test it with
-// GL_EQUAL (see render/preview.py).
+// GL_EQUAL (see render/preview/).
 
 uniform float pass_depth;
 

@@ -58,7 +58,7 @@ uniform sampler2D transmittance_texture;
 uniform sampler2D irradiance_texture;
 // The scattering and single Mie scattering tables at one r each (see
 // GetCombinedScatteringOnLayer): their r = R (first) layers, and the tables interpolated in r
-// by render/preview.py, for each frame, at the r where all the frame's view rays start.
+// by render/preview/, for each frame, at the r where all the frame's view rays start.
 uniform sampler2D scattering_ground_texture;
 uniform sampler2D single_mie_scattering_ground_texture;
 uniform sampler2D scattering_camera_texture;
@@ -210,7 +210,7 @@ vec4 GetScatteringTextureUvwzFromRMuMuSNu(float r, float rho2, float mu, float m
 // neighbouring layers, (1 - f) L(i) + f L(i + 1), which is the bilinear lookup of the blended
 // layer, the same for every point of that r. On the first layer (r = R: u_r = 0.5 / R_SIZE,
 // f = 0) that is scattering_ground_texture; for the start of the view rays, which all have the
-// same r in a frame, render/preview.py blends the layer on the CPU (in float64, at the exact
+// same r in a frame, render/preview/ blends the layer on the CPU (in float64, at the exact
 // f, where GL filters with 8-bit weights).
 vec3 GetCombinedScatteringOnLayer(sampler2D scattering_layer,
                                   sampler2D single_mie_scattering_layer, float r, float rho2,
@@ -233,7 +233,7 @@ vec3 GetCombinedScatteringOnLayer(sampler2D scattering_layer,
 // GetCombinedScattering at the start (r, rho2) of a view ray, where GetSkyRadiance and
 // GetSkyRadianceToGroundPoint look it up after MoveToTopAtmosphereBoundary: the camera's r for
 // a camera inside the atmosphere, Rt (or beyond, clamped to the last layer) for one above it,
-// the same for every pixel of a frame, whose layer render/preview.py provides.
+// the same for every pixel of a frame, whose layer render/preview/ provides.
 vec3 GetCombinedScatteringAtRayStart(float r, float rho2, float mu, float mu_s, float nu,
                                      bool ray_r_mu_intersects_ground,
                                      out vec3 single_mie_scattering) {

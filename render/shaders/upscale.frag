@@ -1,6 +1,6 @@
 #version 330 core
 // upscale.frag -- the output pixels of a frame shaded at a lower internal resolution
-// (render_scale < 1, see render/preview.py): the internal image, already tone mapped and
+// (render_scale < 1, see render/preview/): the internal image, already tone mapped and
 // sRGB encoded, sampled with GL_LINEAR (bilinear, GL_CLAMP_TO_EDGE) at each output pixel's
 // centre. Both images span the same field of view, so output pixel centre (x + 0.5) / W maps to
 // the same texture coordinate in the internal image whatever its size. With an internal image
