@@ -2,12 +2,14 @@
 
 Every table here is synthetic, built in the test, so the expected pixels are known:
 
-* constant tables give closed forms: a sky pixel is tone_map(S P_R(nu) + M P_M(nu)), a ground
-  pixel albedo / pi (E_sun T (n.s) + E_sky) (the aerial perspective of constant tables is
-  exactly transparent: T(x, p) = T / T = 1 and S - 1 S = 0);
-* smoothly varying tables of odd sizes, with more channels than shown, are compared with
-  `reference_preview_frame`, the numpy port of the shaders that emulates GL_LINEAR texel for
-  texel, which catches any layout, axis order or texture-coordinate mistake.
+* constant tables give closed forms: a sky pixel is tone_map(C (S P_R(nu) + M P_M(nu))), a
+  ground pixel tone_map(C albedo / pi (E_sun T (n.s) + E_sky)), with C the colour matrix of the
+  wavelengths, atmos_warp.spectrum.spectral_radiance_to_linear_srgb_matrix (the aerial
+  perspective of constant tables is exactly transparent: T(x, p) = T / T = 1 and S - 1 S = 0);
+* smoothly varying tables of odd sizes, with 5 channels (two groups of three, the second
+  padded), are compared with `reference_preview_frame`, the numpy port of the shaders that
+  emulates GL_LINEAR texel for texel, which catches any layout, axis order, texture-coordinate
+  or channel-group mistake.
 
 GL frames are compared within 8-bit tolerance (2 levels; llvmpipe's 8-bit texture filter
 weights and float32 leave ~1), away from the shading's discontinuities (planet limb, top of the
@@ -31,10 +33,13 @@ import pytest
 
 from atmos_warp.errors import InputFileError, OptionError
 from atmos_warp.parameters import earth
+from atmos_warp.spectrum import spectral_radiance_to_linear_srgb_matrix
 from render import preview
 
 REPO = Path(__file__).resolve().parents[1]
 TOLERANCE = 2  # 8-bit levels
+#: The wavelengths of the 5-channel `varying_tables`.
+FIVE_WAVELENGTHS_NM = (680.0, 610.0, 550.0, 490.0, 440.0)
 
 
 @pytest.fixture(scope="module")
@@ -88,8 +93,13 @@ def varying_tables(n_channels=5):
 
 
 # --------------------------------------------------------------------------- closed forms
-def srgb_bytes(radiance, exposure):
-    x = np.clip(1.0 - np.exp(-np.asarray(radiance, dtype=np.float64) * exposure), 0.0, 1.0)
+def srgb_bytes(radiance, exposure, wavelengths_nm=None):
+    """The bytes of spectral `radiance` (..., C) at `wavelengths_nm` (default earth()'s): its
+    linear sRGB, tone mapped and encoded as the shaders do."""
+    wavelengths_nm = earth().wavelengths_nm if wavelengths_nm is None else wavelengths_nm
+    matrix = spectral_radiance_to_linear_srgb_matrix(wavelengths_nm)
+    colour = np.asarray(radiance, dtype=np.float64) @ matrix.T
+    x = np.clip(1.0 - np.exp(-colour * exposure), 0.0, 1.0)
     encoded = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1.0 / 2.4) - 0.055)
     return np.rint(encoded * 255.0)
 
@@ -117,7 +127,7 @@ def mie(g, nu):
 def test_constant_tables_match_closed_form_from_the_ground(gl):
     params = earth()
     tables = constant_tables()
-    width, height, fov, exposure = 96, 72, 90.0, 10.0
+    width, height, fov, exposure = 96, 72, 90.0, 0.1
     camera = np.array([0.0, 0.0, 1000.0])
     forward = np.array([1.0, 0.0, -0.1])  # east, a little down: sky above, ground below
     sun = np.array([0.0, math.sin(math.radians(60)), math.cos(math.radians(60))])  # zenith 60, north
@@ -149,6 +159,7 @@ def test_constant_tables_match_closed_form_from_the_ground(gl):
             checked["sky"] += 1
         expected = srgb_bytes(radiance, exposure)
         assert np.all(np.abs(image[row, col].astype(int) - expected) <= TOLERANCE), (col, row, image[row, col], expected)
+        assert expected.max() > 20  # a real colour, not black
     assert checked["sky"] >= 2 and checked["ground"] >= 2
 
 
@@ -165,7 +176,7 @@ def test_mu_s_axis_uses_the_exact_mapping(gl):
     camera, sun = np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])  # the Sun on the horizon: mu_s = 0
     image, _ = preview.render_preview_frame(
         params, tables, camera_position_m=camera, look_at_m=(0.0, 0.0, 1e4), up=(0.0, 1.0, 0.0), fov_deg=10.0,
-        sun_direction=sun, width=8, height=8, exposure=30.0)
+        sun_direction=sun, width=8, height=8, exposure=0.3)
     R, Rt = params.bottom_radius_m, params.top_radius_m
     H = math.sqrt(Rt * Rt - R * R)
     a = (H - (Rt - R)) / (H - (Rt - R))  # mu_s = 0: the distance to the top is H, so a = 1
@@ -174,11 +185,11 @@ def test_mu_s_axis_uses_the_exact_mapping(gl):
     assert A == pytest.approx(3.49197, abs=1e-5)
     x = max(1.0 - a / A, 0.0) / (1.0 + a)
     v = pixel_direction(4, 4, 8, 8, 10.0, (0, 0, 1), (0, 1, 0))
-    expected = srgb_bytes(rayleigh(v @ sun) * k * max(x * (n_mu_s - 1) - 10.0, 0.0), 30.0)
+    expected = srgb_bytes(rayleigh(v @ sun) * k * max(x * (n_mu_s - 1) - 10.0, 0.0) * np.ones(3), 0.3)
     assert np.all(np.abs(image[4, 4].astype(int) - expected) <= TOLERANCE), (image[4, 4], expected)
     old_a = -2.0 * params.mu_s_min * R / (H - (Rt - R))  # the mapping before d9954923
     old_x = max(1.0 - a / old_a, 0.0) / (1.0 + a)
-    old = srgb_bytes(rayleigh(v @ sun) * k * max(old_x * (n_mu_s - 1) - 10.0, 0.0), 30.0)
+    old = srgb_bytes(rayleigh(v @ sun) * k * max(old_x * (n_mu_s - 1) - 10.0, 0.0) * np.ones(3), 0.3)
     assert np.abs(old - expected).max() > 3 * TOLERANCE  # the test can tell the two apart
 
 
@@ -192,17 +203,21 @@ def test_sun_disc_is_drawn_and_attenuated_by_transmittance(gl):
     # The disc (0.27 deg across 5 deg: ~7 pixels) is far brighter than the sky around it.
     assert np.all(image[24, 32] == 255)
     assert np.all(image[2, 2] < 200)
-    # With zero transmittance the Sun disappears (only the sky remains).
+    # With zero transmittance the Sun disappears: only the sky remains, its closed form.
     dark = constant_tables(t=(0.0, 0.0, 0.0))
     image, _ = preview.render_preview_frame(
         params, dark, camera_position_m=camera, look_at_m=camera + 1e5 * sun, fov_deg=5.0,
         sun_direction=sun, width=64, height=48)
-    assert np.abs(image[24, 32].astype(int) - image[2, 2].astype(int)).max() <= TOLERANCE + 1
+    s, m = np.array([0.02, 0.05, 0.11]), np.array([0.004, 0.005, 0.006])
+    for col, row in [(32, 24), (2, 2)]:
+        nu = pixel_direction(col, row, 64, 48, 5.0, sun, (0, 0, 1)) @ sun
+        expected = srgb_bytes(s * rayleigh(nu) + m * mie(params.mie_phase_g, nu), preview.DEFAULT_EXPOSURE)
+        assert np.all(np.abs(image[row, col].astype(int) - expected) <= TOLERANCE), (col, row, image[row, col], expected)
 
 
 @pytest.mark.parametrize("view", ["ground", "space", "high"])
 def test_varying_tables_match_numpy_reference(gl, view):
-    params = earth()
+    params = earth(FIVE_WAVELENGTHS_NM)
     tables = varying_tables()
     R = params.bottom_radius_m
     views = {
@@ -213,7 +228,7 @@ def test_varying_tables_match_numpy_reference(gl, view):
         "high": dict(camera_position_m=(0.0, 0.0, 40e3), look_at_m=(1e6, 0.0, -1e5), fov_deg=70.0,
                      sun_direction=preview.sun_direction_from_angles(93.0, 90.0)),  # sun just set
     }[view]
-    kwargs = dict(width=120, height=90, exposure=6.0, rgb_channels=(4, 2, 0), **views)
+    kwargs = dict(width=120, height=90, exposure=0.06, **views)
     image, _ = preview.render_preview_frame(params, tables, **kwargs)
     reference = preview.reference_preview_frame(params, tables, **kwargs)
     assert image.shape == reference.image.shape == (90, 120, 3)
@@ -223,6 +238,41 @@ def test_varying_tables_match_numpy_reference(gl, view):
     assert difference[reference.stable].max() <= TOLERANCE, (
         f"pixel (row, col) {worst}: GL {image[worst]} vs numpy {reference.image[worst]}")
     # The view is not trivially uniform: the expectation has real structure.
+    assert reference.image.std() > 5.0
+
+
+def test_the_order_of_the_wavelengths_does_not_change_the_colours(gl):
+    """The same atmosphere with its wavelengths (and the tables' channels) listed in another
+    order gives the same frame: the colour comes from the wavelengths, not from the channel
+    positions (a preview that showed channels 0, 1, 2 as R, G, B would swap colours here)."""
+    order = [3, 0, 4, 2, 1]
+    tables = varying_tables()
+    reordered = {key: np.ascontiguousarray(value[..., order]) for key, value in tables.items()}
+    view = dict(camera_position_m=(0.0, 0.0, 500.0), look_at_m=(3e4, 8e4, 1.2e4), fov_deg=100.0,
+                sun_direction=preview.sun_direction_from_angles(70.0, 20.0), exposure=0.06, width=60, height=45)
+    image, _ = preview.render_preview_frame(earth(FIVE_WAVELENGTHS_NM), tables, **view)
+    listed_otherwise = earth(tuple(FIVE_WAVELENGTHS_NM[i] for i in order))
+    same, _ = preview.render_preview_frame(listed_otherwise, reordered, **view)
+    assert np.abs(image.astype(int) - same.astype(int)).max() <= 1  # float32 sums in another order
+    # The tables' channels without their wavelengths would not do: the colours change.
+    wrong, _ = preview.render_preview_frame(listed_otherwise, tables, **view)
+    assert np.abs(image.astype(int) - wrong.astype(int)).max() > 10 * TOLERANCE
+
+
+def test_an_explicit_colour_matrix_replaces_the_wavelengths_colour(gl):
+    """colour_matrix (3, C) for tables whose channels are not the parameters' wavelengths: here
+    channels 4, 2, 0 of five shown as red, green and blue, against the numpy reference."""
+    params = earth()  # 3 wavelengths; the tables have 5 channels and carry their Sun and albedo
+    selection = np.zeros((3, 5))
+    selection[[0, 1, 2], [4, 2, 0]] = 1.0
+    kwargs = dict(camera_position_m=(0.0, 0.0, 500.0), look_at_m=(3e4, 8e4, 1.2e4), fov_deg=100.0,
+                  sun_direction=preview.sun_direction_from_angles(70.0, 20.0), exposure=6.0, width=60, height=45,
+                  colour_matrix=selection)
+    image, _ = preview.render_preview_frame(params, varying_tables(), **kwargs)
+    reference = preview.reference_preview_frame(params, varying_tables(), **kwargs)
+    np.testing.assert_allclose(reference.linear_srgb, reference.radiance[..., [4, 2, 0]], rtol=1e-12)
+    difference = np.abs(image.astype(int) - reference.image.astype(int)).max(axis=-1)
+    assert difference[reference.stable].max() <= TOLERANCE
     assert reference.image.std() > 5.0
 
 
@@ -262,11 +312,11 @@ def test_render_scale_shades_fewer_pixels_and_upscales_bilinearly(gl):
     """render_scale 0.5: the frame is the numpy expectation at half the size (same field of
     view), upscaled with GL_LINEAR to the output size: each output pixel centre (x + 0.5) / W
     samples the internal image at the same texture coordinate."""
-    params = earth()
+    params = earth(FIVE_WAVELENGTHS_NM)
     tables = varying_tables()
     width, height, scale = 120, 90, 0.5
     view = dict(camera_position_m=(0.0, 0.0, 500.0), look_at_m=(3e4, 8e4, 1.2e4), fov_deg=100.0,
-                sun_direction=preview.sun_direction_from_angles(70.0, 20.0), exposure=6.0, rgb_channels=(4, 2, 0))
+                sun_direction=preview.sun_direction_from_angles(70.0, 20.0), exposure=0.06)
     image, _ = preview.render_preview_frame(params, tables, width=width, height=height, render_scale=scale, **view)
     assert image.shape == (height, width, 3)
     inner_width, inner_height = preview.internal_size(width, height, scale)
@@ -291,7 +341,7 @@ def test_render_scale_shades_fewer_pixels_and_upscales_bilinearly(gl):
 def test_render_scale_one_is_the_full_frame(gl):
     """render_scale 1 (the default of offscreen frames) shades every pixel: the frame equals the
     default one exactly, and a renderer's own scale is overridden per frame."""
-    params = earth()
+    params = earth(FIVE_WAVELENGTHS_NM)
     view = dict(camera_position_m=(0, 0, 100), look_at_m=(1e4, 0, 0), fov_deg=60, sun_direction=(0, 0.5, 0.87))
     with preview.PreviewRenderer(params, varying_tables(), width=48, height=36, render_scale=0.5) as renderer:
         assert renderer.render_scale == 0.5
@@ -317,7 +367,7 @@ def test_closing_one_renderer_leaves_the_others_working(gl):
     params = earth()
     view = dict(camera_position_m=(0, 0, 100), look_at_m=(1e4, 0, 0), fov_deg=60, sun_direction=(0, 0.5, 0.87))
     first = preview.PreviewRenderer(params, constant_tables(), width=40, height=30)
-    second = preview.PreviewRenderer(params, varying_tables(), width=40, height=30)
+    second = preview.PreviewRenderer(earth(FIVE_WAVELENGTHS_NM), varying_tables(), width=40, height=30)
     try:
         first_frame, second_frame = first.render(**view), second.render(**view)
         assert not np.array_equal(first_frame, second_frame)  # each renderer has its own tables
@@ -344,11 +394,13 @@ def test_bad_inputs_are_explained():
         preview.prepare_tables({k: v for k, v in tables.items() if k != "irradiance"})
     with pytest.raises(InputFileError, match="5 axes"):
         preview.prepare_tables(tables | {"scattering": tables["scattering"].reshape(6, 16, 35, 3)})
-    with pytest.raises(OptionError, match="rgb_channels"):
-        preview.prepare_tables(tables, rgb_channels=(0, 1, 3))
+    with pytest.raises(OptionError, match=r"colour_matrix has shape \(3, 2\); give .* \(3, 3\)"):
+        preview.preview_atmosphere(earth(), tables, colour_matrix=np.ones((3, 2)))
     with pytest.raises(OptionError, match="solar_irradiance"):  # 5 channels, 3 wavelengths, no per-channel values
         five = {k: v for k, v in varying_tables().items() if k not in ("solar_irradiance", "ground_albedo")}
         preview.preview_atmosphere(earth(), five)
+    with pytest.raises(OptionError, match=r"colour is unknown: pass colour_matrix of shape \(3, 5\)"):
+        preview.preview_atmosphere(earth(), varying_tables())  # the Sun and albedo per channel, but no colour
     with pytest.raises(OptionError, match="parallel"):
         preview.look_at_pose((0, 0, 0), (0, 0, 10), up=(0, 0, 1))
 
@@ -402,7 +454,7 @@ def test_viewer_runs_under_xvfb(tmp_path):
     result = json.loads(lines[-1][len("RESULT "):])
     assert result["calls"] == 2 and result["reloads"] == 1  # at start, and on p
     assert result["sun_azimuth_deg"] == pytest.approx(125.0) and result["sun_zenith_deg"] == pytest.approx(58.0)
-    assert result["exposure"] == pytest.approx(12.5)
+    assert result["exposure"] == pytest.approx(0.125)
     assert result["frames"] >= 1
     start = np.array([0.0, -0.94, 0.34]) * 2.5 * params.bottom_radius_m + np.array([0.0, 0.0, -params.bottom_radius_m])
     assert np.linalg.norm(np.array(result["camera_position_m"]) - start) > 1e5  # the drag orbited the camera

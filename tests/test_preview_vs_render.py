@@ -4,11 +4,14 @@ Both renderers shade the same view rays with Bruneton's rendering functions from
 precomputed tables (small Earth tables, 4 orders), so for one camera and one Sun their frames
 must agree up to how each evaluates them. What is compared, like with like:
 
-* the preview's frame is uint8 sRGB-encoded 1 - exp(-L exposure) of the *spectral* channels
-  (680, 550, 440 nm shown as red, green, blue: rgb_channels (0, 1, 2), the three wavelengths of
-  `earth()`); the image renderer's `RenderResult.radiance` holds the same channels (its `rgb`
-  is a colour conversion the preview does not make), which goes through the same tone map and
-  the same rounding to bytes (`preview.tone_map`, `preview.to_uint8`);
+* the colours: the preview's frame is uint8 sRGB-encoded 1 - exp(-C exposure) of the linear
+  sRGB C = M L of its spectral radiance L, M the colour matrix of the atmosphere's wavelengths
+  (atmos_warp.spectrum.spectral_radiance_to_linear_srgb_matrix); the image renderer's
+  `RenderResult.rgb` is the same conversion of its radiance, which goes through the same tone
+  map and the same rounding to bytes (`preview.tone_map`, `preview.to_uint8`). Three
+  atmospheres: Bruneton's Earth at 680, 550, 440 nm (every view), the same Earth with its
+  wavelengths listed as 440, 680, 550 nm, and at 15 wavelengths (400 to 680 nm, five channel
+  groups in the preview), each on three views (ATMOSPHERE_VIEWS);
 * the same rays: `Camera('pinhole', W, H, fov, yaw, pitch, 0)` and the preview's look-at camera
   with up = +z are the same pinhole (horizontal fov, square pixels, pixel centres at +0.5, row 0
   at the top), checked below to 1e-12;
@@ -43,10 +46,12 @@ Warp kernel's horizon sky, in one row of pixels. The shaders now take r^2 - R^2 
 from the camera's altitude h (float64 on the CPU), which resolves the horizon to ~1e-7 rad.
 
 Measured on llvmpipe (Mesa 22.3.6), 200x150: median 0, 99th percentile 0, maximum 1 level on
-the compared pixels of every view, 0 in the Sun's disc, and 0 (ground views) or 1 (space) on
-the edge bands, the horizon included. The tolerance does catch real mistakes: the Sun's zenith
-angle off by 0.5 deg in one renderer gives a 99th percentile of 21 levels at sunset and 4 from
-space.
+the compared pixels of every view and atmosphere, 0 in the Sun's disc, and 0 (ground views) or
+1 (space) on the edge bands, the horizon included. The tolerance does catch real mistakes: the
+Sun's zenith angle off by 0.5 deg in one renderer gives a 99th percentile of 21 levels at
+sunset and 4 from space; showing the channels 0, 1, 2 as red, green and blue whatever their
+wavelengths gives 68 (440, 680, 550 nm) and 79 (15 wavelengths) levels
+(`test_channels_shown_as_red_green_blue_would_not_pass`).
 
 The test skips, with the reason, only when no offscreen GL context can be created.
 """
@@ -58,10 +63,10 @@ import math
 import numpy as np
 import pytest
 
+from atmos_warp.cameras import Camera
 from atmos_warp.parameters import earth
 from atmos_warp.precompute import precompute_tables
 from render import preview
-from atmos_warp.cameras import Camera
 from render.image import render_image
 
 WIDTH, HEIGHT = 200, 150
@@ -83,7 +88,7 @@ def _forward(yaw_deg: float, pitch_deg: float) -> np.ndarray:
     return np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch), math.sin(pitch)])
 
 
-def _ground_view(sun_zenith_deg: float, pitch_deg: float, exposure: float = 10.0) -> dict:
+def _ground_view(sun_zenith_deg: float, pitch_deg: float, exposure: float = 0.1) -> dict:
     """From the ground, looking towards the Sun's azimuth with a 90 deg horizontal fov."""
     return dict(position=np.array([0.0, 0.0, GROUND_ALTITUDE_M]), yaw=SUN_AZIMUTH_DEG, pitch=pitch_deg, fov=90.0,
                 sun_zenith=sun_zenith_deg, sun_azimuth=SUN_AZIMUTH_DEG, exposure=exposure)
@@ -97,7 +102,7 @@ def _space_view(sun_zenith_deg: float, sun_azimuth_deg: float) -> dict:
     to_centre /= np.linalg.norm(to_centre)
     return dict(position=position, yaw=math.degrees(math.atan2(to_centre[0], to_centre[1])),
                 pitch=math.degrees(math.asin(to_centre[2])), fov=60.0, sun_zenith=sun_zenith_deg,
-                sun_azimuth=sun_azimuth_deg, exposure=10.0)
+                sun_azimuth=sun_azimuth_deg, exposure=0.1)
 
 
 VIEWS = {
@@ -109,10 +114,22 @@ VIEWS = {
     # Sunset: the Sun on the horizon (mu_s = 0), red sky, the disc cut by the horizon.
     "sunset": _ground_view(90.0, 12.0),
     # Twilight: the Sun 6 deg below the horizon (the Mie term of the aerial perspective faded).
-    "twilight": _ground_view(96.0, 12.0, exposure=40.0),
+    "twilight": _ground_view(96.0, 12.0, exposure=0.4),
     # The planet from space: day side, terminator, night side, the limb, empty space.
     "space": _space_view(60.0, 250.0),
 }
+
+
+#: The atmospheres compared: Bruneton's Earth (680, 550, 440 nm), the same with its wavelengths
+#: listed in another order, and at 15 wavelengths.
+ATMOSPHERES = {
+    "earth": earth(),
+    "earth_440_680_550": earth((440.0, 680.0, 550.0)),
+    "earth_15_wavelengths": earth(tuple(float(w) for w in np.linspace(400.0, 680.0, 15))),
+}
+#: The views on which the other atmospheres are compared (sky, ground and aerial perspective;
+#: sunset; the planet from space).
+ATMOSPHERE_VIEWS = ("sun_zenith_60", "sunset", "space")
 
 
 @pytest.fixture(scope="module")
@@ -124,17 +141,44 @@ def gl():
 
 
 @pytest.fixture(scope="module")
-def tables():
-    return precompute_tables(earth(), "small", 4)
+def all_tables():
+    """Small tables, 4 orders, of each atmosphere, computed when first asked for."""
+    computed = {}
+
+    def tables_of(name: str):
+        if name not in computed:
+            computed[name] = precompute_tables(ATMOSPHERES[name], "small", 4)
+        return computed[name]
+
+    return tables_of
 
 
 @pytest.fixture(scope="module")
-def renderer(gl, tables):
-    """One offscreen preview renderer for every view (WIDTH x HEIGHT), at render_scale 1 (every
-    pixel shaded, the default of offscreen frames)."""
-    mapping = {key: getattr(tables, key) for key in preview.TABLE_KEYS}
-    with preview.PreviewRenderer(tables.parameters, mapping, width=WIDTH, height=HEIGHT) as opened:
-        yield opened
+def all_renderers(gl, all_tables):
+    """One offscreen preview renderer per atmosphere for every view (WIDTH x HEIGHT), at
+    render_scale 1 (every pixel shaded, the default of offscreen frames)."""
+    opened = {}
+
+    def renderer_of(name: str):
+        if name not in opened:
+            tables = all_tables(name)
+            mapping = {key: getattr(tables, key) for key in preview.TABLE_KEYS}
+            opened[name] = preview.PreviewRenderer(tables.parameters, mapping, width=WIDTH, height=HEIGHT)
+        return opened[name]
+
+    yield renderer_of
+    for renderer in opened.values():
+        renderer.close()
+
+
+@pytest.fixture(scope="module")
+def tables(all_tables):
+    return all_tables("earth")
+
+
+@pytest.fixture(scope="module")
+def renderer(all_renderers):
+    return all_renderers("earth")
 
 
 def _angle_from_limb(directions: np.ndarray, position: np.ndarray, radius_m: float, bottom_radius_m: float) -> np.ndarray:
@@ -163,7 +207,7 @@ def _edge_free_pixels(directions: np.ndarray, position: np.ndarray, sun: np.ndar
 
 
 def _both_frames(renderer, tables, view: dict):
-    """(preview uint8, Warp radiance tone-mapped to uint8, compared-pixel mask, Warp radiance)."""
+    """(preview uint8, Warp colour tone-mapped to uint8, compared-pixel mask, Warp radiance)."""
     params = tables.parameters
     width, height = renderer.width, renderer.height
     position = view["position"]
@@ -185,8 +229,8 @@ def _both_frames(renderer, tables, view: dict):
     result = render_image(tables, camera, sun_zenith_rad=math.radians(view["sun_zenith"]),
                           sun_azimuth_rad=math.radians(view["sun_azimuth"]), camera_position_m=position,
                           include_sun_disc=True, ground="albedo", widen_sun_to_pixel=False)
-    assert result.radiance.shape == (height, width, 3)  # earth(): 3 wavelengths, the preview's 3 channels
-    expected = preview.to_uint8(preview.tone_map(result.radiance, view["exposure"]))
+    assert result.radiance.shape == (height, width, params.n_wavelengths) and result.rgb.shape == (height, width, 3)
+    expected = preview.to_uint8(preview.tone_map(result.rgb, view["exposure"]))
     keep = _edge_free_pixels(directions, position, sun, view["fov"], width, params)
     return frame, expected, keep, result.radiance
 
@@ -196,10 +240,15 @@ def _levels(frame: np.ndarray, expected: np.ndarray) -> np.ndarray:
     return np.abs(frame.astype(np.int64) - expected.astype(np.int64)).max(axis=-1)
 
 
-@pytest.mark.parametrize("name", list(VIEWS))
-def test_preview_frame_agrees_with_the_image_renderer(renderer, tables, name):
+COMPARED = [("earth", name) for name in VIEWS] + [
+    (atmosphere, name) for atmosphere in ATMOSPHERES if atmosphere != "earth" for name in ATMOSPHERE_VIEWS]
+
+
+@pytest.mark.parametrize("atmosphere, name", COMPARED)
+def test_preview_frame_agrees_with_the_image_renderer(all_renderers, all_tables, atmosphere, name):
     view = VIEWS[name]
-    frame, expected, keep, _ = _both_frames(renderer, tables, view)
+    frame, expected, keep, _ = _both_frames(all_renderers(atmosphere), all_tables(atmosphere), view)
+    name = f"{atmosphere} {name}"
     assert frame.shape == expected.shape == (HEIGHT, WIDTH, 3) and frame.dtype == np.uint8
 
     # The views are not trivial: real structure, not saturated, and almost every pixel compared.
@@ -228,7 +277,7 @@ def test_sun_disc_agrees_with_the_image_renderer(renderer, tables, sun_zenith_de
     sun = preview.sun_direction_from_angles(sun_zenith_deg, SUN_AZIMUTH_DEG)
     view = dict(position=np.array([0.0, 0.0, GROUND_ALTITUDE_M]), yaw=SUN_AZIMUTH_DEG,
                 pitch=math.degrees(math.asin(sun[2])), fov=3.0, sun_zenith=sun_zenith_deg,
-                sun_azimuth=SUN_AZIMUTH_DEG, exposure=5e-5)
+                sun_azimuth=SUN_AZIMUTH_DEG, exposure=5e-7)
     frame, expected, keep, radiance = _both_frames(renderer, tables, view)
     # 680 nm, at the centre of the disc: E_sun / (pi alpha^2) times a transmittance in (0, 1).
     params = tables.parameters
@@ -284,3 +333,23 @@ def test_horizon_from_10_m_agrees_with_the_image_renderer(renderer, tables, name
     assert median <= MEDIAN_LEVELS, f"{name}: median {median} levels on the horizon; {where}"
     assert p99 <= P99_LEVELS, f"{name}: 99th percentile {p99} levels on the horizon; {where}"
     assert worst <= MAX_LEVELS, f"{name}: max {worst} levels on the horizon; {where}"
+
+
+@pytest.mark.parametrize("atmosphere", ["earth_440_680_550", "earth_15_wavelengths"])
+def test_channels_shown_as_red_green_blue_would_not_pass(all_tables, gl, atmosphere):
+    """The comparison above catches a preview that shows the tables' channels 0, 1, 2 as red,
+    green and blue whatever the wavelengths (as the preview once did): for these atmospheres
+    that is 440 nm as red and 550 nm as blue, or 400, 420, 440 nm, far from the renderer's
+    colours. (The old preview's exposure applied to spectral radiance: a selection matrix
+    scaled by 100 = its exposure 10 over DEFAULT_EXPOSURE 0.1.)"""
+    tables = all_tables(atmosphere)
+    n = tables.parameters.n_wavelengths
+    first_three = np.zeros((3, n))
+    first_three[[0, 1, 2], [0, 1, 2]] = 10.0 / preview.DEFAULT_EXPOSURE
+    mapping = {key: getattr(tables, key) for key in preview.TABLE_KEYS}
+    with preview.PreviewRenderer(tables.parameters, mapping, width=WIDTH, height=HEIGHT,
+                                 colour_matrix=first_three) as naive:
+        frame, expected, keep, _ = _both_frames(naive, tables, VIEWS["sun_zenith_60"])
+    p99 = float(np.percentile(_levels(frame, expected)[keep], 99))
+    print(f"{atmosphere}, channels 0, 1, 2 shown as R, G, B: 99th percentile {p99:g} levels from the renderer")
+    assert p99 > 10 * P99_LEVELS

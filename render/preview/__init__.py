@@ -6,8 +6,9 @@ float textures and sampled by a GLSL port of Bruneton's rendering functions
 github.com/ebruneton/precomputed_atmospheric_scattering), and the scene is shaded as in his
 demo (render/shaders/atmosphere.frag, after atmosphere/demo/demo.glsl): a spherical Lambertian
 planet lit by GetSunAndSkyIrradiance and seen through GetSkyRadianceToPoint, the sky from
-GetSkyRadiance, the solar disc, and exposure tone mapping 1 - exp(-L exposure) with the sRGB
-transfer curve.
+GetSkyRadiance, the solar disc; the spectral radiance is converted to linear sRGB by the
+colour matrix of the atmosphere's wavelengths (the renderer's, see Colour below), then tone
+mapped with the exposure, 1 - exp(-colour exposure), and the sRGB transfer curve.
 
 Entry points:
 
@@ -29,10 +30,11 @@ The frame. World frame in metres: x east, y north, z up, the planet centre at
 ray through its centre, intersected in the fragment shader with the exact spheres of the ground
 and of the top of the atmosphere (as Bruneton's demo does with its full-screen quad), and is of
 one of three kinds: ground, sky, or space (a ray from a camera above the atmosphere that misses
-it). A frame is four passes of one full-screen triangle (no meshes: nothing but the rays decides
+it). A frame is passes of one full-screen triangle (no meshes: nothing but the rays decides
 a colour): a classification pass writes each pixel's kind as its depth, then one shading pass
 per kind draws at that depth with GL_EQUAL and early fragment tests, so each pixel is shaded once
-and runs only the code of its kind (atmosphere.frag explains why this matters on software GL).
+per group of three channels and runs only the code of its kind (atmosphere.frag explains why
+this matters on software GL), then a tone mapping pass.
 Inside the shaders lengths are in km (as Bruneton's demo); the camera's altitude comes from
 float64 so that r^2 - R^2, which decides the horizon, is exact (atmosphere_functions.glsl), and
 float32 then resolves the camera's distance to the planet centre to ~0.5 m elsewhere.
@@ -45,12 +47,21 @@ quarter of the shading cost. Offscreen frames default to s = 1 (every pixel shad
 tests compare); the interactive viewer defaults to VIEWER_RENDER_SCALE = 0.5.
 
 Tables. A mapping with float32 arrays 'transmittance' (R_T, MU_T, C), 'scattering'
-(R, MU, NU, MU_S, C), 'single_mie_scattering' (same) and 'irradiance' (R_E, MU_S_E, C), C >= 3;
-`rgb_channels` picks the three channels shown as red, green and blue (default the first
-three). The solar irradiance and the ground albedo per shown channel come from, in order: the
-`solar_irradiance` / `ground_albedo` arguments, optional (C,) arrays of the same names in the
-tables mapping (so a table set converted to, say, linear sRGB can carry its own), or the
-parameters when they have exactly C wavelengths.
+(R, MU, NU, MU_S, C), 'single_mie_scattering' (same) and 'irradiance' (R_E, MU_S_E, C), one
+channel per wavelength of the parameters (any number, in any order). The solar irradiance and
+the ground albedo per channel come from, in order: the `solar_irradiance` / `ground_albedo`
+arguments, optional (C,) arrays of the same names in the tables mapping (tables whose channels
+are not the parameters' wavelengths carry their own), or the parameters when they have exactly
+C wavelengths.
+
+Colour. A pixel's colour is linear sRGB = M L, L its spectral radiance at the C channels and M
+the (3, C) matrix atmos_warp.spectrum.spectral_radiance_to_linear_srgb_matrix(wavelengths_nm),
+the one render/image.py converts its radiance with, so both renderers give the same colours
+(tests/test_preview_vs_render.py), whatever the wavelengths and their order. The shaders shade
+three channels per pass and add up each group's share M[:, g] L[g] (render/preview/_tables.py
+says why the tables themselves cannot be converted to colour first): one group for the usual 3
+wavelengths, 5 for 15, 16 for 47, each costing about a 3-wavelength frame. `colour_matrix`
+(3, C) replaces M, for tables whose channels are not the parameters' wavelengths.
 
 Cameras: pinhole, `fov_deg` is the *horizontal* field of view, square pixels, pixel centres at
 +0.5 from the top-left corner (docs/conventions.md), looking from `camera_position_m` at
@@ -89,13 +100,13 @@ from ._camera import (MAX_CAMERA_DISTANCE_IN_TOP_RADII, look_at_pose, pinhole_vi
 from ._gl import (FIRST_TEXTURE_UNIT, FRAGMENT_SHADER, FRAME_PASSES, KIND_DEPTHS, SHADER_DIR, UPSCALE_SHADER,
                   VERTEX_SHADER, checked_render_scale, internal_size)
 from ._offscreen import PreviewRenderer, gl_context_available, preview_frame_rate, render_preview_frame
-from ._shading import (ReferenceFrame, reference_preview_frame, reference_view_ray_radiance, sample_texture_2d,
-                       sample_texture_3d, to_uint8, tone_map)
+from ._shading import (DEFAULT_EXPOSURE, ReferenceFrame, reference_preview_frame, reference_view_ray_radiance,
+                       sample_texture_2d, sample_texture_3d, to_uint8, tone_map)
 from ._tables import LENGTH_UNIT_M, TABLE_KEYS, PreviewAtmosphere, PreviewTables, prepare_tables, preview_atmosphere
 from ._viewer import VIEWER_RENDER_SCALE, run_viewer
 
 __all__ = [
-    "FIRST_TEXTURE_UNIT", "FRAGMENT_SHADER", "FRAME_PASSES", "KIND_DEPTHS", "LENGTH_UNIT_M",
+    "DEFAULT_EXPOSURE", "FIRST_TEXTURE_UNIT", "FRAGMENT_SHADER", "FRAME_PASSES", "KIND_DEPTHS", "LENGTH_UNIT_M",
     "MAX_CAMERA_DISTANCE_IN_TOP_RADII", "SHADER_DIR", "TABLE_KEYS", "UPSCALE_SHADER", "VERTEX_SHADER",
     "VIEWER_RENDER_SCALE", "PreviewAtmosphere", "PreviewRenderer", "PreviewTables", "ReferenceFrame",
     "checked_render_scale", "gl_context_available", "internal_size", "look_at_pose", "pinhole_view_directions",

@@ -18,6 +18,7 @@ from atmos_warp.parameters import AtmosphereParameters
 
 from ._camera import sun_direction_from_angles
 from ._offscreen import preview_frame_rate, render_preview_frame
+from ._shading import DEFAULT_EXPOSURE
 from ._viewer import VIEWER_RENDER_SCALE, run_viewer
 
 def _load_tables_npz(path) -> dict[str, np.ndarray]:
@@ -45,10 +46,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     def common(p):
         p.add_argument("params", help="parameters JSON")
         p.add_argument("--tables", help="tables .npz (docs/conventions.md)")
-        p.add_argument("--rgb-channels", type=int, nargs=3, default=(0, 1, 2))
         p.add_argument("--width", type=int, default=800)
         p.add_argument("--height", type=int, default=600)
-        p.add_argument("--exposure", type=float, default=10.0)
+        p.add_argument("--exposure", type=float, default=DEFAULT_EXPOSURE)
         p.add_argument("--fov-deg", type=float, default=60.0)
         p.add_argument("--sun-zenith-deg", type=float, default=60.0)
         p.add_argument("--sun-azimuth-deg", type=float, default=135.0)
@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             reload_tables = lambda _params: _load_tables_npz(args.tables)  # noqa: E731
         else:
             raise OptionError("view needs --tables or --reload")
-        result = run_viewer(args.params, reload_tables, rgb_channels=args.rgb_channels, fov_deg=args.fov_deg,
+        result = run_viewer(args.params, reload_tables, fov_deg=args.fov_deg,
                             sun_zenith_deg=args.sun_zenith_deg, sun_azimuth_deg=args.sun_azimuth_deg,
                             width=args.width, height=args.height, exposure=args.exposure,
                             close_after_s=args.close_after_s, screenshot_path=args.screenshot,
@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         image, seconds = render_preview_frame(params, tables, camera_position_m=args.camera_m,
                                               look_at_m=args.look_at_m, fov_deg=args.fov_deg, sun_direction=sun,
                                               width=args.width, height=args.height, exposure=args.exposure,
-                                              rgb_channels=args.rgb_channels, render_scale=offscreen_scale)
+                                              render_scale=offscreen_scale)
         from PIL import Image
 
         Image.fromarray(image).save(args.output)
@@ -103,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     fps = preview_frame_rate(params, tables, n_frames=args.frames, sun_zenith_deg=args.sun_zenith_deg,
                              width=args.width, height=args.height, exposure=args.exposure,
-                             rgb_channels=args.rgb_channels, fov_deg=args.fov_deg, render_scale=offscreen_scale)
+                             fov_deg=args.fov_deg, render_scale=offscreen_scale)
     print(f"{fps:.2f} frames per second at {args.width}x{args.height} (render scale {offscreen_scale:g})")
     return 0
 

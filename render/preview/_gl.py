@@ -22,13 +22,18 @@ SHADER_DIR = Path(__file__).resolve().parent.parent / "shaders"
 VERTEX_SHADER = "atmosphere.vert"
 FRAGMENT_SHADER = "atmosphere.frag"
 UPSCALE_SHADER = "upscale.frag"
+TONE_MAP_SHADER = "tone_map.frag"
 
 #: The passes of a frame: atmosphere.frag compiled with PASS_<name> defined (see _AtmosphereGL).
 FRAME_PASSES = ("CLASSIFY", "GROUND", "SKY", "SPACE")
 #: The window depth the classification pass writes for each kind of view ray, at which the
 #: shading pass of that kind draws (GL_EQUAL); exact in the float32 depth buffer.
 KIND_DEPTHS = {"GROUND": 0.25, "SKY": 0.5, "SPACE": 0.75}
-#: Texture units used for the four tables (unit 0 is the upscaling's source image).
+#: The channels shaded by one pass (a vec3 of the shaders): the tables' C channels are shaded in
+#: ceil(C / 3) groups, each adding its colour to the frame (see _AtmosphereGL).
+CHANNELS_PER_GROUP = 3
+#: Texture units used for the four tables (unit 0 is the source image of the tone mapping and
+#: of the upscaling).
 FIRST_TEXTURE_UNIT = 8
 #: The shaders' samplers and the textures bound to them, on texture units FIRST_TEXTURE_UNIT + 0, 1, ...
 #: All 2D: the scattering tables are read one r layer at a time, their r = R layers at ground
@@ -171,13 +176,15 @@ class _Program:
 
     def set_uniforms(self, ints: Mapping[str, int], floats: Mapping[str, tuple[float, ...]]) -> None:
         """glUniform1i for `ints`; glUniform1f .. 4f for `floats` (tuples, see `uniform_values`)
-        by the number of values; a uniform already holding its value is not set again."""
+        by the number of values, glUniformMatrix3fv for 9 values (a mat3, given row by row); a
+        uniform already holding its value is not set again."""
         GL = _gl()
         for name, value in ints.items():
             if self._values.get(name) != (value,) and self.location(name) >= 0:
                 GL.glUniform1i(self.location(name), value)
                 self._values[name] = (value,)
-        setters = {1: GL.glUniform1f, 2: GL.glUniform2f, 3: GL.glUniform3f, 4: GL.glUniform4f}
+        setters = {1: GL.glUniform1f, 2: GL.glUniform2f, 3: GL.glUniform3f, 4: GL.glUniform4f,
+                   9: lambda location, *values: GL.glUniformMatrix3fv(location, 1, GL.GL_TRUE, values)}
         for name, values in floats.items():
             if self._values.get(name) != values and self.location(name) >= 0:
                 setters[len(values)](self.location(name), *values)
@@ -195,15 +202,19 @@ class _Program:
 
 
 class _RenderTarget:
-    """A framebuffer of one size: an RGBA8 colour texture (GL_LINEAR, for upscaling) and, if
-    asked, a float32 depth buffer (the classification's depths are compared exactly)."""
+    """A framebuffer of one size: a colour texture, RGBA8 (GL_LINEAR, for upscaling) or, for
+    `linear`, RGBA32F (the frame's linear sRGB, summed over the channel groups), and, if asked, a
+    float32 depth buffer (the classification's depths are compared exactly)."""
 
-    def __init__(self, width: int, height: int, depth: bool):
+    def __init__(self, width: int, height: int, depth: bool, linear: bool = False):
         GL = _gl()
         self.size = (int(width), int(height))
         self.texture = int(GL.glGenTextures(1))
         GL.glBindTexture(GL.GL_TEXTURE_2D, self.texture)
-        GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA8, width, height, 0, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, None)
+        if linear:
+            GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA32F, width, height, 0, GL.GL_RGBA, GL.GL_FLOAT, None)
+        else:
+            GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA8, width, height, 0, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, None)
         GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
         GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
         for wrap in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
@@ -243,6 +254,29 @@ def _rgba(array: np.ndarray) -> np.ndarray:
     return rgba
 
 
+def channel_groups(n_channels: int) -> list[slice]:
+    """The channels each group of CHANNELS_PER_GROUP shades: [0:3], [3:6], ...; the last group
+    may be short (its missing channels are padded by `_padded_group`)."""
+    return [slice(start, min(start + CHANNELS_PER_GROUP, n_channels))
+            for start in range(0, n_channels, CHANNELS_PER_GROUP)]
+
+
+def _padded_group(array: np.ndarray, group: slice, fill: float) -> np.ndarray:
+    """The channels `group` of `array` (channel last), padded to CHANNELS_PER_GROUP with `fill`.
+    Padding with a transmittance of 1 and with zero scattering, irradiance, Sun and albedo, and
+    a zero column of the colour matrix, makes a padded channel black and harmless (no 0 / 0)."""
+    part = np.asarray(array)[..., group]
+    missing = CHANNELS_PER_GROUP - part.shape[-1]
+    if missing == 0:
+        return part
+    return np.concatenate([part, np.full(part.shape[:-1] + (missing,), fill, dtype=part.dtype)], axis=-1)
+
+
+#: What a padded channel of each texture holds (see `_padded_group`).
+_PADDING = {"transmittance": 1.0, "irradiance": 0.0, "scattering_ground": 0.0, "single_mie_ground": 0.0,
+            "scattering_camera": 0.0, "single_mie_camera": 0.0}
+
+
 class _AtmosphereGL:
     """Everything the preview keeps in one GL context: the table textures, the programs, the
     framebuffers, and the drawing of a frame.
@@ -259,13 +293,19 @@ class _AtmosphereGL:
     The scattering tables are sampled one r layer at a time (2D): the ground's, uploaded with
     the tables, and the layer at the r where the frame's rays start, blended on the CPU when
     that r changes (`_update_ray_start_layers`).
-    The result is tone mapped and sRGB encoded in an RGBA8 texture, which is
+
+    Colour (see render/preview/_tables.py): the shading passes run once per group of three
+    channels (`channel_groups`: one group for 3 wavelengths, 5 for 15), each with its group's
+    textures, Sun, albedo and columns of the colour matrix, and each adds colour_matrix[:, g]
+    L[g] to a float32 RGBA image (additive blending), so that the image holds linear sRGB =
+    colour_matrix L over all channels. A last pass (tone_map.frag) tone maps and sRGB encodes it
+    into an RGBA8 texture (a single group's passes write there directly, tone mapped), which is
     read back directly (render_scale 1) or drawn into the output with bilinear filtering
     (upscale.frag): the output framebuffer of an offscreen frame, or the window.
     """
 
     def __init__(self):
-        self.textures: dict[str, int] = {}
+        self.textures: dict[tuple[int, str], int] = {}  # (group, texture key) -> GL texture
         self.tables: PreviewTables | None = None
         self.atmosphere: PreviewAtmosphere | None = None
         self.pending: tuple[PreviewAtmosphere, PreviewTables] | None = None
@@ -290,18 +330,19 @@ class _AtmosphereGL:
         arrays = {"transmittance": tables.transmittance, "irradiance": tables.irradiance,
                   "scattering_ground": tables.scattering[0], "single_mie_ground": tables.single_mie[0],
                   "scattering_camera": tables.scattering[0], "single_mie_camera": tables.single_mie[0]}
-        for name in _TEXTURE_KEYS:
-            array = arrays[name]  # (height, width, 3)
-            texture = int(GL.glGenTextures(1))
-            GL.glBindTexture(GL.GL_TEXTURE_2D, texture)
-            GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
-            GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
-            for wrap in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
-                GL.glTexParameteri(GL.GL_TEXTURE_2D, wrap, GL.GL_CLAMP_TO_EDGE)
-            GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA32F, array.shape[1], array.shape[0], 0, GL.GL_RGBA,
-                            GL.GL_FLOAT, _rgba(array))
-            GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
-            self.textures[name] = texture
+        for group_index, group in enumerate(channel_groups(tables.n_channels)):
+            for name in _TEXTURE_KEYS:
+                array = _padded_group(arrays[name], group, _PADDING[name])  # (height, width, 3)
+                texture = int(GL.glGenTextures(1))
+                GL.glBindTexture(GL.GL_TEXTURE_2D, texture)
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
+                for wrap in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
+                    GL.glTexParameteri(GL.GL_TEXTURE_2D, wrap, GL.GL_CLAMP_TO_EDGE)
+                GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA32F, array.shape[1], array.shape[0], 0, GL.GL_RGBA,
+                                GL.GL_FLOAT, _rgba(array))
+                GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+                self.textures[group_index, name] = texture
         self.atmosphere, self.tables = atmosphere, tables
         self._ray_start_layer = None
 
@@ -325,30 +366,36 @@ class _AtmosphereGL:
             f = key[2]
             layer = table[key[0]] if f == 0.0 else (table[key[0]].astype(np.float64) * (1.0 - f)
                                                     + table[key[1]].astype(np.float64) * f)
-            GL.glBindTexture(GL.GL_TEXTURE_2D, self.textures[name])
-            GL.glTexSubImage2D(GL.GL_TEXTURE_2D, 0, 0, 0, layer.shape[1], layer.shape[0], GL.GL_RGBA, GL.GL_FLOAT,
-                               _rgba(layer))
+            for group_index, group in enumerate(channel_groups(t.n_channels)):
+                part = _padded_group(layer, group, _PADDING[name])
+                GL.glBindTexture(GL.GL_TEXTURE_2D, self.textures[group_index, name])
+                GL.glTexSubImage2D(GL.GL_TEXTURE_2D, 0, 0, 0, part.shape[1], part.shape[0], GL.GL_RGBA, GL.GL_FLOAT,
+                                   _rgba(part))
         GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
         self._ray_start_layer = key
 
-    def _program(self, name: str) -> _Program:
-        """The program of a pass (one of FRAME_PASSES, or "UPSCALE"), compiled on first use."""
-        if name not in self.programs:
+    def _program(self, name: str, tone_mapped: bool = False) -> _Program:
+        """The program of a pass (one of FRAME_PASSES, "TONE_MAP" or "UPSCALE"), compiled on first
+        use; a shading pass `tone_mapped` writes its colour tone mapped (a frame of one group)."""
+        key = f"{name}_TONE_MAPPED" if tone_mapped else name
+        if key not in self.programs:
             vertex = _shader_source(VERTEX_SHADER)
-            if name == "UPSCALE":
-                self.programs[name] = _Program(vertex, _shader_source(UPSCALE_SHADER), {"shaded_image": 0})
+            if name in ("UPSCALE", "TONE_MAP"):
+                fragment = UPSCALE_SHADER if name == "UPSCALE" else TONE_MAP_SHADER
+                self.programs[key] = _Program(vertex, _shader_source(fragment), {"shaded_image": 0})
             else:
                 samplers = {sampler: FIRST_TEXTURE_UNIT + offset for offset, sampler in enumerate(_SAMPLER_NAMES)}
-                self.programs[name] = _Program(vertex, _shader_source(FRAGMENT_SHADER, [f"PASS_{name}"]), samplers)
-        return self.programs[name]
+                defines = [f"PASS_{name}"] + (["WRITE_TONE_MAPPED"] if tone_mapped else [])
+                self.programs[key] = _Program(vertex, _shader_source(FRAGMENT_SHADER, defines), samplers)
+        return self.programs[key]
 
-    def _target(self, name: str, size: tuple[int, int], depth: bool) -> _RenderTarget:
+    def _target(self, name: str, size: tuple[int, int], depth: bool, linear: bool = False) -> _RenderTarget:
         target = self.targets.get(name)
         if target is not None and target.size != tuple(size):
             target.delete()
             target = None
         if target is None:
-            target = self.targets[name] = _RenderTarget(size[0], size[1], depth)
+            target = self.targets[name] = _RenderTarget(size[0], size[1], depth, linear)
         return target
 
     def _delete_textures(self) -> None:
@@ -375,6 +422,7 @@ class _AtmosphereGL:
 
     # ------------------------------------------------------------------ drawing
     def _uniforms(self, view: _FrameView, size: tuple[int, int]) -> tuple[dict, dict]:
+        """The uniforms every pass and group shares (`_group_uniforms` has the rest)."""
         a, t = self.atmosphere, self.tables
         d_min, d_max = a.top_radius_km - a.bottom_radius_km, math.sqrt(a.top_radius_km**2 - a.bottom_radius_km**2)
         # Bruneton's A of the mu_s mapping (commit d9954923), in float64.
@@ -397,8 +445,6 @@ class _AtmosphereGL:
             "atmosphere_h": d_max,
             "mu_s_mapping_a": (mu_s_min_distance - d_min) / (d_max - d_min),
             "mie_phase_function_g": a.mie_phase_g,
-            "solar_irradiance": a.solar_irradiance,
-            "ground_albedo": a.ground_albedo,
             "sun_size": (math.tan(a.sun_angular_radius), math.cos(a.sun_angular_radius)),
             "kind_depths": tuple(KIND_DEPTHS[kind] for kind in ("GROUND", "SKY", "SPACE")),
             "viewport_size": size,
@@ -409,23 +455,41 @@ class _AtmosphereGL:
             "view_forward": view.forward,
             "view_tan_half_fov": view.tan_half_fov,
             "sun_direction": view.sun_direction,
-            "exposure": view.exposure,
         }
         return _Program.uniform_values(ints, floats)
 
+    def _group_uniforms(self, group: slice) -> dict:
+        """A channel group's Sun, albedo and columns of the colour matrix (a mat3, row by row)."""
+        a = self.atmosphere
+        return _Program.uniform_values({}, {
+            "solar_irradiance": _padded_group(a.solar_irradiance, group, 0.0),
+            "ground_albedo": _padded_group(a.ground_albedo, group, 0.0),
+            "colour_matrix": _padded_group(a.colour_matrix, group, 0.0),
+        })[1]
+
     def shade(self, view: _FrameView, size: tuple[int, int]) -> _RenderTarget:
-        """The four passes of a frame of `size` pixels into the 'shaded' target, which is returned."""
+        """A frame of `size` pixels into the 'shaded' target (RGBA8, tone mapped), which is
+        returned: the classification, the shading passes of every channel group added up in the
+        'linear' target, and the tone mapping. With one group (up to 3 wavelengths) there is
+        nothing to add up: its shading passes tone map their colour into 'shaded' themselves,
+        which saves a float32 image and a pass (about a fifth of the frame on llvmpipe)."""
         GL = _gl()
         self._upload_pending()
         if self.tables is None or self.atmosphere is None:
             raise RuntimeError("preview tables were never given to the renderer")
         if self._vao is None:
             self._vao = int(GL.glGenVertexArrays(1))  # no attributes: the corners come from gl_VertexID
-        target = self._target("shaded", size, depth=True)
+        groups = channel_groups(self.tables.n_channels)
+        one_group = len(groups) == 1
+        target = self._target("shaded", size, depth=True) if one_group else self._target("linear", size, depth=True,
+                                                                                           linear=True)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, target.framebuffer)
         GL.glViewport(0, 0, size[0], size[1])
         for capability in (GL.GL_BLEND, GL.GL_CULL_FACE, GL.GL_SCISSOR_TEST, GL.GL_STENCIL_TEST, GL.GL_MULTISAMPLE):
             GL.glDisable(capability)
+        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+        GL.glClearColor(0.0, 0.0, 0.0, 0.0)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT)
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDepthRange(0.0, 1.0)
         GL.glBindVertexArray(self._vao)
@@ -436,35 +500,57 @@ class _AtmosphereGL:
         a = self.atmosphere
         above = bool(np.float32(a.bottom_radius_km) + np.float32(view.altitude_km) > np.float32(a.top_radius_km))
         self._update_ray_start_layers(view, above)
-        for offset, key in enumerate(_TEXTURE_KEYS):
-            GL.glActiveTexture(GL.GL_TEXTURE0 + FIRST_TEXTURE_UNIT + offset)
-            GL.glBindTexture(GL.GL_TEXTURE_2D, self.textures[key])
-        GL.glActiveTexture(GL.GL_TEXTURE0)
         ints, floats = self._uniforms(view, size)
-        for name in FRAME_PASSES:
-            if name == "SPACE" and not above:
-                continue
-            program = self._program(name)
-            GL.glUseProgram(program.id)
-            if name == "CLASSIFY":  # every pixel's kind as its depth, no colour
-                GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
-                GL.glDepthMask(GL.GL_TRUE)
-                GL.glDepthFunc(GL.GL_ALWAYS)
-                depth = 0.5
-            else:  # the pixels of this pass's kind only
-                GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
-                GL.glDepthMask(GL.GL_FALSE)
-                GL.glDepthFunc(GL.GL_EQUAL)
-                depth = KIND_DEPTHS[name]
-            floats["pass_depth"] = (2.0 * depth - 1.0,)
-            program.set_uniforms(ints, floats)
-            GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        # Every pixel's kind as its depth, no colour.
+        program = self._program("CLASSIFY")
+        GL.glUseProgram(program.id)
+        GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
+        GL.glDepthMask(GL.GL_TRUE)
+        GL.glDepthFunc(GL.GL_ALWAYS)
+        program.set_uniforms(ints, floats | {"pass_depth": (0.0,)})
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        # Each group's colour added to the pixels of each kind, at that kind's depth only.
+        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+        GL.glDepthMask(GL.GL_FALSE)
+        GL.glDepthFunc(GL.GL_EQUAL)
+        if not one_group:
+            GL.glEnable(GL.GL_BLEND)
+            GL.glBlendEquation(GL.GL_FUNC_ADD)
+            GL.glBlendFunc(GL.GL_ONE, GL.GL_ONE)
+        exposure = {"exposure": (float(view.exposure),)}
+        for group_index, group in enumerate(groups):
+            for offset, key in enumerate(_TEXTURE_KEYS):
+                GL.glActiveTexture(GL.GL_TEXTURE0 + FIRST_TEXTURE_UNIT + offset)
+                GL.glBindTexture(GL.GL_TEXTURE_2D, self.textures[group_index, key])
+            group_floats = floats | self._group_uniforms(group) | exposure
+            for name in FRAME_PASSES[1:]:
+                if name == "SPACE" and not above:
+                    continue
+                program = self._program(name, tone_mapped=one_group)
+                GL.glUseProgram(program.id)
+                program.set_uniforms(ints, group_floats | {"pass_depth": (2.0 * KIND_DEPTHS[name] - 1.0,)})
+                GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        GL.glDisable(GL.GL_BLEND)
         GL.glDepthMask(GL.GL_TRUE)
         GL.glDepthFunc(GL.GL_LESS)
+        if one_group:
+            shaded = target
+        else:  # tone mapping and sRGB encoding of the sum into the RGBA8 target
+            GL.glDisable(GL.GL_DEPTH_TEST)
+            shaded = self._target("shaded", size, depth=True)
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, shaded.framebuffer)
+            program = self._program("TONE_MAP")
+            GL.glUseProgram(program.id)
+            program.set_uniforms({}, exposure | {"pass_depth": (0.0,)})
+            GL.glBindTexture(GL.GL_TEXTURE_2D, target.texture)
+            GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+            GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glUseProgram(0)
         GL.glBindVertexArray(0)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
-        return target
+        return shaded
 
     def upscale(self, source: _RenderTarget, framebuffer: int, size: tuple[int, int]) -> None:
         """Draw `source` over the whole of `framebuffer` (0: the window) of `size`, bilinearly."""

@@ -7,7 +7,7 @@ import functools
 import math
 import os
 import time
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -16,6 +16,7 @@ from atmos_warp.parameters import AtmosphereParameters
 
 from ._camera import _check_camera_position, _checked_size, look_at_pose, vertical_fov_rad
 from ._gl import _AtmosphereGL, _frame_view, _gl, _import_pyrender, checked_render_scale
+from ._shading import DEFAULT_EXPOSURE
 from ._tables import PreviewAtmosphere, preview_atmosphere, prepare_tables
 
 # ====================================================================== offscreen contexts
@@ -90,34 +91,38 @@ class PreviewRenderer:
     `render(..., render_scale=...)` overrides it for one frame. The first `render` compiles the
     shaders (slow on software GL); later ones only draw. Each renderer has its own GL context;
     closing one leaves the others working.
+
+    The tables hold one channel per wavelength of `params`, shown in the colours the renderer
+    gives them (render.preview's Colour notes); `colour_matrix` (3, C), `solar_irradiance` and
+    `ground_albedo` (C,) are for tables whose channels are not the parameters' wavelengths.
     """
 
     def __init__(self, params: AtmosphereParameters, tables: Mapping[str, Any], *, width: int = 800,
-                 height: int = 600, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
-                 ground_albedo=None, render_scale: float = 1.0):
+                 height: int = 600, colour_matrix=None, solar_irradiance=None, ground_albedo=None,
+                 render_scale: float = 1.0):
         self.width, self.height = _checked_size(width, height)
         self.render_scale = checked_render_scale(render_scale)
         self._gl_state = _AtmosphereGL()
         self._atmosphere: PreviewAtmosphere | None = None
         self._context: _OffscreenContext | None = None
-        self.set_tables(params, tables, rgb_channels=rgb_channels, solar_irradiance=solar_irradiance,
+        self.set_tables(params, tables, colour_matrix=colour_matrix, solar_irradiance=solar_irradiance,
                         ground_albedo=ground_albedo)
         self._context = _OffscreenContext(self.width, self.height)
 
     def set_tables(self, params: AtmosphereParameters, tables: Mapping[str, Any], *,
-                   rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None, ground_albedo=None) -> None:
+                   colour_matrix=None, solar_irradiance=None, ground_albedo=None) -> None:
         """Replace the atmosphere (uploaded at the next frame). The planet's radii must not change."""
-        atmosphere = preview_atmosphere(params, tables, rgb_channels, solar_irradiance=solar_irradiance,
-                                        ground_albedo=ground_albedo)
+        atmosphere = preview_atmosphere(params, tables, colour_matrix=colour_matrix,
+                                        solar_irradiance=solar_irradiance, ground_albedo=ground_albedo)
         current = self._atmosphere
         if current is not None and (current.bottom_radius_km, current.top_radius_km) != (
                 atmosphere.bottom_radius_km, atmosphere.top_radius_km):
             raise OptionError("set_tables cannot change the planet's radii; make a new PreviewRenderer")
-        self._gl_state.set(atmosphere, prepare_tables(tables, rgb_channels))
+        self._gl_state.set(atmosphere, prepare_tables(tables))
         self._atmosphere = atmosphere
 
     def render(self, *, camera_position_m, look_at_m, up=(0.0, 0.0, 1.0), fov_deg: float, sun_direction,
-               exposure: float = 10.0, render_scale: float | None = None) -> np.ndarray:
+               exposure: float = DEFAULT_EXPOSURE, render_scale: float | None = None) -> np.ndarray:
         """One frame, uint8 (height, width, 3), row 0 at the top."""
         if self._context is None:
             raise RuntimeError("this PreviewRenderer is closed")
@@ -169,7 +174,7 @@ def _gl_strings() -> dict[str, str]:
 
 def render_preview_frame(params: AtmosphereParameters, tables: Mapping[str, Any], *, camera_position_m, look_at_m,
                          up=(0.0, 0.0, 1.0), fov_deg: float, sun_direction, width: int = 800, height: int = 600,
-                         exposure: float = 10.0, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
+                         exposure: float = DEFAULT_EXPOSURE, colour_matrix=None, solar_irradiance=None,
                          ground_albedo=None, render_scale: float = 1.0) -> tuple[np.ndarray, float]:
     """One offscreen frame, uint8 (height, width, 3), and the seconds it took to render.
 
@@ -179,7 +184,7 @@ def render_preview_frame(params: AtmosphereParameters, tables: Mapping[str, Any]
     """
     view = dict(camera_position_m=camera_position_m, look_at_m=look_at_m, up=up, fov_deg=fov_deg,
                 sun_direction=sun_direction, exposure=exposure)
-    with PreviewRenderer(params, tables, width=width, height=height, rgb_channels=rgb_channels,
+    with PreviewRenderer(params, tables, width=width, height=height, colour_matrix=colour_matrix,
                          solar_irradiance=solar_irradiance, ground_albedo=ground_albedo,
                          render_scale=render_scale) as renderer:
         renderer.render(**view)
@@ -192,7 +197,7 @@ def render_preview_frame(params: AtmosphereParameters, tables: Mapping[str, Any]
 def preview_frame_rate(params: AtmosphereParameters, tables: Mapping[str, Any], *, n_frames: int = 20,
                        camera_position_m=(0.0, 0.0, 1000.0), look_at_m=(100e3, 0.0, 1000.0), up=(0.0, 0.0, 1.0),
                        fov_deg: float = 90.0, sun_zenith_deg: float = 70.0, width: int = 800, height: int = 600,
-                       exposure: float = 10.0, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
+                       exposure: float = DEFAULT_EXPOSURE, colour_matrix=None, solar_irradiance=None,
                        ground_albedo=None, render_scale: float = 1.0) -> float:
     """Frames per second of the offscreen preview over `n_frames` frames (the Sun turning in
     azimuth from frame to frame), after one untimed frame that compiles the shaders."""
@@ -205,7 +210,7 @@ def preview_frame_rate(params: AtmosphereParameters, tables: Mapping[str, Any], 
         return np.array([math.sin(azimuth) * math.sin(zenith), math.cos(azimuth) * math.sin(zenith), math.cos(zenith)])
 
     view = dict(camera_position_m=camera_position_m, look_at_m=look_at_m, up=up, fov_deg=fov_deg, exposure=exposure)
-    with PreviewRenderer(params, tables, width=width, height=height, rgb_channels=rgb_channels,
+    with PreviewRenderer(params, tables, width=width, height=height, colour_matrix=colour_matrix,
                          solar_irradiance=solar_irradiance, ground_albedo=ground_albedo,
                          render_scale=render_scale) as renderer:
         renderer.render(sun_direction=sun(0), **view)

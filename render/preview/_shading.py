@@ -5,20 +5,28 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
 from atmos_warp.parameters import AtmosphereParameters
+from atmos_warp.spectrum import srgb_encode
 
 from ._camera import _checked_size, _unit_vector, pinhole_view_directions, vertical_fov_rad
 from ._tables import LENGTH_UNIT_M, PreviewAtmosphere, PreviewTables, preview_atmosphere, prepare_tables
 
 # ====================================================================== tone mapping
+#: The default exposure of a frame, per unit of linear sRGB (W m^-2 sr^-1, Y without the 683 lm/W
+#: factor, atmos_warp.spectrum). The colour of a flat spectrum of unit radiance (W m^-2 sr^-1
+#: nm^-1) has Y = int ybar = 106.9 nm, so this is Bruneton's demo exposure of 10 per unit of
+#: spectral radiance, for a grey sky: the frames look as bright as his.
+DEFAULT_EXPOSURE = 0.1
+
+
 def tone_map(radiance: np.ndarray, exposure: float) -> np.ndarray:
     """1 - exp(-L exposure), then the sRGB curve: float values in [0, 1]."""
     mapped = np.clip(1.0 - np.exp(-np.asarray(radiance, dtype=np.float64) * exposure), 0.0, 1.0)
-    return np.where(mapped <= 0.0031308, 12.92 * mapped, 1.055 * mapped ** (1.0 / 2.4) - 0.055)
+    return srgb_encode(mapped)
 
 
 def to_uint8(encoded: np.ndarray) -> np.ndarray:
@@ -226,7 +234,7 @@ class _NumpyAtmosphere:
         disc = self.R**2 - (p_dot_p - p_dot_v * p_dot_v)
         to_ground = -p_dot_v - self._safe_sqrt(disc)
         hits = (disc >= 0.0) & (to_ground > 0.0)
-        radiance = np.zeros(view.shape)
+        radiance = np.zeros(view.shape[:-1] + (self.t.n_channels,))
         if np.any(hits):
             c, v = camera[hits], view[hits]
             point = c + v * to_ground[hits][:, None]
@@ -247,15 +255,16 @@ class _NumpyAtmosphere:
 
 def reference_view_ray_radiance(atmosphere: PreviewAtmosphere, tables: PreviewTables, camera_position_m,
                                 directions, sun_direction) -> np.ndarray:
-    """Radiance (..., 3) along unit world `directions` (..., 3) from `camera_position_m` (world, m),
-    computed in numpy exactly as the preview's fragment shader does (float64)."""
+    """Spectral radiance (..., C), one value per channel of the tables, along unit world
+    `directions` (..., 3) from `camera_position_m` (world, m), computed in numpy exactly as the
+    preview's fragment shader does (float64), before the colour matrix."""
     directions = np.asarray(directions, dtype=np.float64)
     shape = directions.shape
     camera_km = (np.asarray(camera_position_m, dtype=np.float64).reshape(3)
                  - np.array([0.0, 0.0, -atmosphere.bottom_radius_m])) / LENGTH_UNIT_M
     sun = _unit_vector("sun_direction", sun_direction)
     radiance = _NumpyAtmosphere(atmosphere, tables).view_ray_radiance(camera_km, directions.reshape(-1, 3), sun)
-    return radiance.reshape(shape)
+    return radiance.reshape(shape[:-1] + (tables.n_channels,))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,7 +272,8 @@ class ReferenceFrame:
     """The numpy expectation of a preview frame.
 
     image: uint8 (H, W, 3) as the GL frame should be; encoded: the same before quantisation,
-    float in [0, 1]; radiance: linear (H, W, 3) before tone mapping; stable: (H, W) bool, False
+    float in [0, 1]; linear_srgb: (H, W, 3) before tone mapping, the colour matrix times
+    radiance, the spectral radiance (H, W, C) of the view rays; stable: (H, W) bool, False
     within `margin_px` pixels of a discontinuity of the shading (the planet's limb, the top of
     the atmosphere seen from space, the Sun's limb), where float32 and float64 may classify a
     ray differently.
@@ -271,24 +281,26 @@ class ReferenceFrame:
 
     image: np.ndarray
     encoded: np.ndarray
+    linear_srgb: np.ndarray
     radiance: np.ndarray
     stable: np.ndarray
 
 
 def reference_preview_frame(params: AtmosphereParameters, tables: Mapping[str, Any], *, camera_position_m, look_at_m,
                             up=(0.0, 0.0, 1.0), fov_deg: float, sun_direction, width: int = 800, height: int = 600,
-                            exposure: float = 10.0, rgb_channels: Sequence[int] = (0, 1, 2), solar_irradiance=None,
+                            exposure: float = DEFAULT_EXPOSURE, colour_matrix=None, solar_irradiance=None,
                             ground_albedo=None, margin_px: float = 2.0) -> ReferenceFrame:
     """What `render_preview_frame` should return for the same arguments (at render_scale 1, every
     pixel shaded), computed in numpy."""
     width, height = _checked_size(width, height)
     vertical_fov_rad(fov_deg, width, height)
-    atmosphere = preview_atmosphere(params, tables, rgb_channels, solar_irradiance=solar_irradiance,
+    atmosphere = preview_atmosphere(params, tables, colour_matrix=colour_matrix, solar_irradiance=solar_irradiance,
                                     ground_albedo=ground_albedo)
-    prepared = prepare_tables(tables, rgb_channels)
+    prepared = prepare_tables(tables)
     directions = pinhole_view_directions(camera_position_m, look_at_m, up, fov_deg, width, height)
     radiance = reference_view_ray_radiance(atmosphere, prepared, camera_position_m, directions, sun_direction)
-    encoded = tone_map(radiance, exposure)
+    linear_srgb = radiance @ atmosphere.colour_matrix.T
+    encoded = tone_map(linear_srgb, exposure)
 
     # Angular distance of each pixel's ray to the discontinuities, against margin_px pixels.
     pixel_angle = math.radians(fov_deg) / width
@@ -304,5 +316,6 @@ def reference_preview_frame(params: AtmosphereParameters, tables: Mapping[str, A
     sun = _unit_vector("sun_direction", sun_direction)
     angle_from_sun = np.arccos(np.clip(directions @ sun, -1.0, 1.0))
     stable &= np.abs(angle_from_sun - atmosphere.sun_angular_radius) > margin
-    return ReferenceFrame(image=to_uint8(encoded), encoded=encoded, radiance=radiance, stable=stable)
+    return ReferenceFrame(image=to_uint8(encoded), encoded=encoded, linear_srgb=linear_srgb, radiance=radiance,
+                          stable=stable)
 

@@ -7,7 +7,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from atmos_warp.parameters import AtmosphereParameters
 from ._camera import (MAX_CAMERA_DISTANCE_IN_TOP_RADII, _checked_size, look_at_pose, sun_direction_from_angles,
                       vertical_fov_rad)
 from ._gl import _AtmosphereGL, _frame_view, _gl, _import_pyrender, checked_render_scale
+from ._shading import DEFAULT_EXPOSURE
 from ._tables import preview_atmosphere, prepare_tables
 
 #: The interactive viewer's default render_scale (`run_viewer`): the window's pixels shaded at
@@ -25,10 +26,10 @@ VIEWER_RENDER_SCALE = 0.5
 
 
 def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapping[str, Any]], *,
-               tables: Mapping[str, Any] | None = None, rgb_channels: Sequence[int] = (0, 1, 2),
+               tables: Mapping[str, Any] | None = None, colour_matrix=None,
                camera_position_m=None, look_at_m=None, up=(0.0, 0.0, 1.0), view_center_m=None,
                fov_deg: float = 50.0, sun_zenith_deg: float = 60.0, sun_azimuth_deg: float = 135.0,
-               width: int = 1024, height: int = 768, exposure: float = 10.0, solar_irradiance=None,
+               width: int = 1024, height: int = 768, exposure: float = DEFAULT_EXPOSURE, solar_irradiance=None,
                ground_albedo=None, render_scale: float = VIEWER_RENDER_SCALE, close_after_s: float | None = None,
                screenshot_path=None, on_start: Callable[[Any], None] | None = None,
                report: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -72,10 +73,10 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
         tables = reload_tables(params)
     width, height = _checked_size(width, height)
     scales = [checked_render_scale(render_scale), 1.0]  # [current, the other one of the x key]
-    overrides = dict(solar_irradiance=solar_irradiance, ground_albedo=ground_albedo)
-    atmosphere = preview_atmosphere(params, tables, rgb_channels, **overrides)
+    overrides = dict(colour_matrix=colour_matrix, solar_irradiance=solar_irradiance, ground_albedo=ground_albedo)
+    atmosphere = preview_atmosphere(params, tables, **overrides)
     gl_state = _AtmosphereGL()
-    gl_state.set(atmosphere, prepare_tables(tables, rgb_channels))
+    gl_state.set(atmosphere, prepare_tables(tables))
     centre = np.array([0.0, 0.0, -atmosphere.bottom_radius_m])
     if camera_position_m is None:
         camera_position_m = centre + 2.5 * atmosphere.bottom_radius_m * np.array([0.0, -0.94, 0.34])
@@ -230,11 +231,11 @@ def run_viewer(params_path, reload_tables: Callable[[AtmosphereParameters], Mapp
             try:
                 new_params = AtmosphereParameters.load(params_path)
                 new_tables = reload_tables(new_params)
-                new_atmosphere = preview_atmosphere(new_params, new_tables, rgb_channels, **overrides)
+                new_atmosphere = preview_atmosphere(new_params, new_tables, **overrides)
                 if (new_atmosphere.bottom_radius_km, new_atmosphere.top_radius_km) != (
                         atmosphere.bottom_radius_km, atmosphere.top_radius_km):
                     raise OptionError("the planet's radii changed; restart the viewer to see a new planet size")
-                gl_state.set(new_atmosphere, prepare_tables(new_tables, rgb_channels))
+                gl_state.set(new_atmosphere, prepare_tables(new_tables))
             except Exception as error:  # keep the old tables; show why
                 say(f"reload of {params_path} failed: {error}")
                 self._message("reload failed (see the terminal)")

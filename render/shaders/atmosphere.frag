@@ -23,6 +23,16 @@
 // evaluates both sides of every branch, and `discard` does not stop it), which is most of the
 // frame time; the depth test instead drops whole pixel blocks before the shader starts.
 //
+// Colour: the textures hold three channels of the tables (three wavelengths, a "group"), and a
+// shading pass writes their linear sRGB contribution colour_matrix * radiance, where
+// colour_matrix holds the group's three columns of the atmosphere's (3, C) matrix from spectral
+// radiance to linear sRGB (atmos_warp/spectrum.py, as the Warp renderer converts its radiance).
+// The shading passes run once per group and their outputs are added (additive blending into a
+// float32 image); tone_map.frag then tone maps and encodes the sum. Padded channels of a short
+// last group have a zero column, so they add nothing. A frame of one group (up to three
+// wavelengths) compiles the passes with WRITE_TONE_MAPPED instead: they write the tone mapped
+// colour themselves, with no float32 image and no last pass.
+//
 // Units: lengths in km inside the atmosphere functions (like Bruneton's demo with
 // kLengthUnitInMeters = 1000); the camera position is given relative to the planet centre, in
 // km, with its altitude above the ground from float64 (camera_altitude), whence the
@@ -50,7 +60,7 @@ uniform vec2 view_tan_half_fov;   // tan of half the horizontal and the vertical
 uniform vec3 sun_direction;       // unit vector towards the Sun, world frame
 uniform vec2 sun_size;            // (tan(sun angular radius), cos(sun angular radius))
 uniform vec3 ground_albedo;       // Lambertian albedo per channel
-uniform float exposure;           // tone mapping: 1 - exp(-radiance * exposure)
+uniform mat3 colour_matrix;       // linear sRGB from this group's three channels (see above)
 // The window depths the classification writes for each kind (the shading passes draw there).
 uniform vec3 kind_depths;         // (GROUND, SKY, SPACE)
 
@@ -80,16 +90,20 @@ float DistanceToGround(float r_mu, float rho2) {
   return discriminant >= 0.0 && r_mu < 0.0 ? rho2 / far_root : -1.0;
 }
 
-// The sRGB transfer function (IEC 61966-2-1), per channel, for values in [0, 1].
-vec3 EncodeSrgb(vec3 linear) {
-  vec3 low = 12.92 * linear;
-  vec3 high = 1.055 * pow(linear, vec3(1.0 / 2.4)) - 0.055;
-  return mix(high, low, vec3(lessThanEqual(linear, vec3(0.0031308))));
-}
+#if defined(WRITE_TONE_MAPPED)
+uniform float exposure;           // tone mapping: 1 - exp(-colour * exposure)
+#include "tone_mapping.glsl"
+#endif
 
+// This group's share of the pixel's linear sRGB colour (added to the other groups' shares), or,
+// compiled with WRITE_TONE_MAPPED for a frame of one group, the whole colour tone mapped.
 void WriteColor(vec3 radiance) {
-  vec3 tone_mapped = vec3(1.0) - exp(-radiance * exposure);
-  frag_color = vec4(EncodeSrgb(clamp(tone_mapped, 0.0, 1.0)), 1.0);
+  vec3 colour = colour_matrix * radiance;
+#if defined(WRITE_TONE_MAPPED)
+  frag_color = vec4(ToneMapAndEncode(colour, exposure), 1.0);
+#else
+  frag_color = vec4(colour, 1.0);
+#endif
 }
 
 void main() {
