@@ -1,7 +1,7 @@
 """Benchmark of the real-time OpenGL preview (render/preview/): offscreen frames per second.
 
     .venv/bin/python benchmarks/preview_benchmark.py [--size bruneton|small] [--frames 30]
-        [--width 800] [--height 600] [--render-scales 1 0.75 0.5] [--json out.json]
+        [--width 800] [--height 600] [--render-scales 1 0.75 0.5] [--wavelengths 3] [--json out.json]
 
 Two views at 800x600 output, offscreen (EGL; on a machine without a GPU, Mesa's llvmpipe on the
 CPU), each at every render scale given (default 1, 0.75 and 0.5), against a target of 30 frames
@@ -27,7 +27,9 @@ wall-clock rate depends on the other load, the CPU time much less). The frame ti
 the draw and reading the frame back to numpy, as `render_preview_frame` times it.
 
 Tables: Bruneton's sizes (--size bruneton, the default) from the table cache
-(atmos_warp.cache.cached_tables, computed once if absent), or --size small.
+(atmos_warp.cache.cached_tables, computed once if absent), or --size small, of Bruneton's Earth
+at --wavelengths N: 3 (the default, his 680, 550, 440 nm: one channel group) or N evenly spaced
+from 400 to 680 nm (ceil(N / 3) channel groups, each shaded like a 3-wavelength frame).
 """
 
 from __future__ import annotations
@@ -99,10 +101,14 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=600)
     parser.add_argument("--render-scales", type=float, nargs="+", default=list(RENDER_SCALES),
                         help="render scales to time, each in (0, 1] (default 1 0.75 0.5)")
+    parser.add_argument("--wavelengths", type=int, default=3,
+                        help="3 (680, 550, 440 nm, the default) or N evenly spaced over 400-680 nm")
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args()
     if args.frames < 1:
         parser.error(f"--frames {args.frames} must be >= 1")
+    if not 1 <= args.wavelengths <= 100:
+        parser.error(f"--wavelengths {args.wavelengths} is out of range: valid 1..100")
 
     from atmos_warp.cache import cached_tables
     from atmos_warp.errors import OptionError
@@ -117,14 +123,17 @@ def main() -> None:
     available, info = preview.gl_context_available()
     if not available:
         sys.exit(f"no offscreen OpenGL context can be created here: {info}")
-    parameters = earth()
+    import numpy as np
+
+    parameters = earth() if args.wavelengths == 3 else earth(tuple(np.linspace(400.0, 680.0, args.wavelengths)))
     start = time.perf_counter()
     tables = cached_tables(parameters, args.size, 4)
     tables_s = time.perf_counter() - start
     mapping = {key: getattr(tables, key) for key in preview.TABLE_KEYS}
     sizes = tables.sizes
     shape = (f"{sizes.scattering_r}x{sizes.scattering_mu}x{sizes.scattering_nu}x{sizes.scattering_mu_s}")
-    print(f"GL: {info}; tables {args.size} (scattering {shape}, {tables_s:.1f} s to load or compute); "
+    print(f"GL: {info}; tables {args.size} (scattering {shape}, {parameters.n_wavelengths} wavelengths, "
+          f"{tables_s:.1f} s to load or compute); "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} before")
 
     image = f"{args.width}x{args.height} {args.size}"
@@ -144,7 +153,8 @@ def main() -> None:
     for row in rows:
         print("  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip())
     if args.json:
-        args.json.write_text(json.dumps({"size": args.size, "width": args.width, "height": args.height,
+        args.json.write_text(json.dumps({"size": args.size, "wavelengths": args.wavelengths, "width": args.width,
+                                         "height": args.height,
                                          "target_fps": TARGET_FPS, "frames": args.frames,
                                          "render_scales": args.render_scales, "results": results}, indent=2))
 
