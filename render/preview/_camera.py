@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from atmos_warp.cameras import direction_from_zenith_azimuth
 from atmos_warp.errors import OptionError
 
 from ._tables import PreviewAtmosphere
@@ -75,7 +76,7 @@ def _check_camera_position(position_m, atmosphere: PreviewAtmosphere) -> None:
 
 
 def sun_direction_from_angles(zenith_deg: float, azimuth_deg: float) -> np.ndarray:
-    """ENU unit vector towards the Sun: (sin az sin zen, cos az sin zen, cos zen)."""
-    zen, az = math.radians(zenith_deg), math.radians(azimuth_deg)
-    return np.array([math.sin(az) * math.sin(zen), math.cos(az) * math.sin(zen), math.cos(zen)])
+    """ENU unit vector towards the Sun: (sin az sin zen, cos az sin zen, cos zen), as every
+    direction of the project (atmos_warp.cameras.direction_from_zenith_azimuth)."""
+    return direction_from_zenith_azimuth(math.radians(zenith_deg), math.radians(azimuth_deg))
 
