@@ -83,8 +83,8 @@ faster than 12-byte ones), GL_LINEAR, GL_CLAMP_TO_EDGE.
 
 Modules (the public names are re-exported here; import them from `render.preview`):
 
-* `_tables`: the tables reduced to the shown channels in the layout of GL textures
-  (`prepare_tables`), and the shader's scalars (`preview_atmosphere`);
+* `_tables`: the tables in the layout of GL textures (`prepare_tables`), the shader's scalars
+  and the colour matrix of the wavelengths (`preview_atmosphere`);
 * `_camera`: the pinhole look-at camera, its pixel directions, the Sun's direction;
 * `_shading`: the numpy twin of the shaders (`reference_preview_frame`) and the tone map;
 * `_gl`: GL plumbing: shader sources, programs, framebuffers, the table textures and the
