@@ -88,7 +88,7 @@ def _forward(yaw_deg: float, pitch_deg: float) -> np.ndarray:
     return np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch), math.sin(pitch)])
 
 
-def _ground_view(sun_zenith_deg: float, pitch_deg: float, exposure: float = 0.1) -> dict:
+def _ground_view(sun_zenith_deg: float, pitch_deg: float, exposure: float = preview.DEFAULT_EXPOSURE) -> dict:
     """From the ground, looking towards the Sun's azimuth with a 90 deg horizontal fov."""
     return dict(position=np.array([0.0, 0.0, GROUND_ALTITUDE_M]), yaw=SUN_AZIMUTH_DEG, pitch=pitch_deg, fov=90.0,
                 sun_zenith=sun_zenith_deg, sun_azimuth=SUN_AZIMUTH_DEG, exposure=exposure)
@@ -102,7 +102,7 @@ def _space_view(sun_zenith_deg: float, sun_azimuth_deg: float) -> dict:
     to_centre /= np.linalg.norm(to_centre)
     return dict(position=position, yaw=math.degrees(math.atan2(to_centre[0], to_centre[1])),
                 pitch=math.degrees(math.asin(to_centre[2])), fov=60.0, sun_zenith=sun_zenith_deg,
-                sun_azimuth=sun_azimuth_deg, exposure=0.1)
+                sun_azimuth=sun_azimuth_deg, exposure=preview.DEFAULT_EXPOSURE)
 
 
 VIEWS = {
@@ -114,7 +114,7 @@ VIEWS = {
     # Sunset: the Sun on the horizon (mu_s = 0), red sky, the disc cut by the horizon.
     "sunset": _ground_view(90.0, 12.0),
     # Twilight: the Sun 6 deg below the horizon (the Mie term of the aerial perspective faded).
-    "twilight": _ground_view(96.0, 12.0, exposure=0.4),
+    "twilight": _ground_view(96.0, 12.0, exposure=4.0 * preview.DEFAULT_EXPOSURE),
     # The planet from space: day side, terminator, night side, the limb, empty space.
     "space": _space_view(60.0, 250.0),
 }
@@ -251,7 +251,8 @@ def test_preview_frame_agrees_with_the_image_renderer(all_renderers, all_tables,
     name = f"{atmosphere} {name}"
     assert frame.shape == expected.shape == (HEIGHT, WIDTH, 3) and frame.dtype == np.uint8
 
-    # The views are not trivial: real structure, not saturated, and almost every pixel compared.
+    # The views are not trivial: real structure, not saturated (at the preview's default exposure
+    # but for the twilight), and almost every pixel compared.
     assert expected.std() > 5.0, f"{name}: the expected frame is nearly uniform"
     assert (expected == 255).all(axis=-1).mean() < 0.02, f"{name}: the expected frame is saturated"
     assert keep.mean() > 0.85, f"{name}: only {keep.mean():.1%} of the pixels are away from the edges"
