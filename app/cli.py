@@ -18,6 +18,7 @@ import numpy as np
 from atmos_warp.errors import AtmosWarpError, OptionError
 
 from . import demo, fit_command, render_command
+from . import export_command
 from .options import (
     add_parameters_options,
     add_table_options,
@@ -127,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for module in (fit_command, render_command, demo):
         module.add_subcommands(commands)
+    export_command.add_subcommands(commands)
     return parser
 
 
