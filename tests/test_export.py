@@ -210,6 +210,8 @@ def exported(tmp_path_factory):
     argv = ["--quiet", "export", "--format", "bruneton-glsl", "--params", str(params), "--table-size", "small", "--orders", "2",
             "--tables", str(tables_path), "-o", str(folder)]
     assert main(argv) == 0
+    combined = folder.parent / "bruneton_combined"
+    assert main(argv[:-1] + [str(combined), "--combined-scattering"]) == 0
     return folder, AtmosphereTables.load(tables_path)
 
 
@@ -312,6 +314,10 @@ GL_CHILD = textwrap.dedent(
             GL.glBindTexture(target, handle)
         results["texels"][name] = draw(fetch, size["width"], size["height"] * size["depth"], setup)
 
+    if job.get("fetch_only"):
+        np.savez(out_path, **{f"texels_{k}": v for k, v in results["texels"].items()})
+        sys.exit(0)
+
     # 3. GetSkyRadiance: our port with the header's values, or his functions.glsl.
     arrays = loader.read_textures(folder)
     h = results["header"]
@@ -325,8 +331,9 @@ GL_CHILD = textwrap.dedent(
                                 "scattering_texture_mu_s_size", "scattering_texture_nu_size"), [*h[7], *h[8]]):
             uniform(program, name, int(round(value)))
         loader.bind_textures(program, textures)
+        if "single_mie_scattering_texture" not in arrays:
+            return  # combined textures: Bruneton's functions only
         # the port's 2D layers: r = R (layer 0) and the camera's layer
-        units = {}
         for offset, (name, source, index) in enumerate((
                 ("scattering_ground_texture", "scattering_texture", 0),
                 ("single_mie_scattering_ground_texture", "single_mie_scattering_texture", 0),
@@ -344,9 +351,13 @@ GL_CHILD = textwrap.dedent(
             GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGB32F, data.shape[1], data.shape[0], 0, GL.GL_RGB, GL.GL_FLOAT, data)
             uniform(program, name, unit)
 
-    programs = {"port": compile_program("#version 330\n" + open(port_path).read() + job["port_main"])}
+    programs = {}
+    if "single_mie_scattering_texture" in arrays:  # our port reads a separate single Mie table
+        programs["port"] = compile_program("#version 330\n" + open(port_path).read() + job["port_main"])
     if job.get("bruneton_functions"):
         programs["bruneton"] = compile_program(loader.assemble_shader(folder, job["bruneton_functions"], job["bruneton_main"]))
+        example = open(os.path.join(folder, "sky_example.frag")).read()
+        compile_program(loader.assemble_shader(folder, job["bruneton_functions"], example))  # links, or exits
     views = np.array(job["views"], dtype=np.float32)
     suns = np.array(job["suns"], dtype=np.float32)
     for kind, program in programs.items():
@@ -463,16 +474,12 @@ def sky_job(tables):
     return job
 
 
-@pytest.fixture(scope="module")
-def gl_results(exported, tmp_path_factory):
+def run_gl_child(folder: Path, job: dict, work: Path) -> dict[str, np.ndarray]:
     from render import preview
 
     available, info = preview.gl_context_available()
     if not available:
         pytest.skip(f"no offscreen OpenGL context can be created here: {info}")
-    folder, tables = exported
-    work = tmp_path_factory.mktemp("gl")
-    job = sky_job(tables)
     (work / "job.json").write_text(json.dumps(job))
     (work / "child.py").write_text(GL_CHILD)
     done = subprocess.run(
@@ -481,7 +488,14 @@ def gl_results(exported, tmp_path_factory):
     )
     assert done.returncode == 0, done.stdout + done.stderr
     with np.load(work / "out.npz") as data:
-        return {name: data[name] for name in data.files}, job, tables
+        return {name: data[name] for name in data.files}
+
+
+@pytest.fixture(scope="module")
+def gl_results(exported, tmp_path_factory):
+    folder, tables = exported
+    job = sky_job(tables)
+    return run_gl_child(folder, job, tmp_path_factory.mktemp("gl")), job, tables
 
 
 def test_the_header_holds_the_atmosphere_in_brunetons_names_and_units(gl_results):
@@ -515,10 +529,19 @@ def test_the_header_holds_the_atmosphere_in_brunetons_names_and_units(gl_results
     np.testing.assert_allclose(h[11:, 2], reference.ozone_density(p, altitude_m), atol=2e-6)
 
 
-def test_the_texture_files_load_in_gl_in_brunetons_layout(gl_results, exported):
-    results, _, _ = gl_results
+@pytest.mark.parametrize("combined", [False, True], ids=["separate", "combined"])
+def test_the_texture_files_load_in_gl_in_brunetons_layout(gl_results, exported, tmp_path, combined):
     folder, tables = exported
+    if combined:
+        folder = folder.parent / "bruneton_combined"
+        results = run_gl_child(folder, dict(sky_job(tables), fetch_only=True), tmp_path)
+    else:
+        results = gl_results[0]
     arrays = load_exported_loader(folder).read_textures(folder)
+    assert ("single_mie_scattering_texture" in arrays) != combined
+    r, mu, nu, mu_s, _ = tables.scattering.shape
+    np.testing.assert_array_equal(arrays["scattering_texture"][..., 3 if combined else 0],
+                                  (tables.single_mie_scattering if combined else tables.scattering)[..., 0].reshape(r, mu, nu * mu_s))
     for name, array in arrays.items():
         fetched = results[f"texels_{name}"]
         channels = array.shape[-1]
