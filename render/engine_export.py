@@ -18,11 +18,17 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
+
 from atmos_warp.errors import InputFileError, OptionError
 from atmos_warp.parameters import AtmosphereParameters
+from atmos_warp.spectrum import bruneton_radiance_to_luminance_factors
 
 #: Bruneton's kLambdaR, kLambdaG, kLambdaB (model.h), nm: the channel wavelengths of RGB engines.
 ENGINE_RGB_WAVELENGTHS_NM = (680.0, 550.0, 440.0)
+#: model.cc: SKY_SPECTRAL_RADIANCE_TO_LUMINANCE assumes a lambda^-3 sky, the sun's a flat one.
+SKY_LAMBDA_POWER = -3.0
+SUN_LAMBDA_POWER = 0.0
 
 
 def engine_rgb_channels(parameters: AtmosphereParameters) -> tuple[int, int, int]:
@@ -44,6 +50,24 @@ def engine_rgb_channels(parameters: AtmosphereParameters) -> tuple[int, int, int
             "(e.g. --preset earth, or --preset earth --wavelengths spectral)"
         )
     return tuple(wavelengths.index(w) for w in ENGINE_RGB_WAVELENGTHS_NM)  # type: ignore[return-value]
+
+
+def luminance_factors(parameters: AtmosphereParameters) -> tuple[np.ndarray, np.ndarray]:
+    """Bruneton's sky and sun k_r, k_g, k_b (lm nm / W) for this atmosphere's R, G, B channels.
+
+    model.cc's SKY_ and SUN_SPECTRAL_RADIANCE_TO_LUMINANCE, computed as it computes them from the
+    solar spectrum it is given: here the parameters' own, over their wavelengths (3 samples for
+    the Earth preset; the 47 of `--wavelengths spectral` give his demo's values).
+    """
+    channels = engine_rgb_channels(parameters)
+    rgb_nm = [parameters.wavelengths_nm[i] for i in channels]
+    sky, sun = (
+        bruneton_radiance_to_luminance_factors(
+            parameters.wavelengths_nm, parameters.solar_irradiance_w_m2_nm, power, channel_wavelengths_nm=rgb_nm
+        )
+        for power in (SKY_LAMBDA_POWER, SUN_LAMBDA_POWER)
+    )
+    return sky, sun
 
 
 def check_output_folder(folder: str | os.PathLike) -> Path:

@@ -21,8 +21,8 @@ Choices, and why:
 * Length unit: km (his demo's kLengthUnitInMeters = 1000), so every length and every
   coefficient per length of the header is in km or km^-1; the tables do not depend on it.
 * Channels: r, g, b = 680, 550, 440 nm, his kLambdaR, G, B (render/engine_export.py).
-* Numbers: 9 significant digits (float32 exact); model.cc's std::to_string keeps 6 decimals,
-  which would round 5.802e-3 km^-1 to 5.802e-3 but a 1e-7 km^-1 ozone value to 0.
+* Numbers: 9 significant digits (exact in float32), where model.cc's std::to_string keeps 6
+  decimals (8.5017e-5 km^-1 becomes 0.000085; below 5e-7 km^-1 a coefficient becomes 0).
 * Luminance vectors: Bruneton's k_r, k_g, k_b (atmos_warp.spectrum) from our solar spectrum
   over our wavelengths, as model.cc computes them from the spectrum it is given: with the
   Earth preset's 3 wavelengths that spectrum is 3 samples; with `--preset earth --wavelengths
@@ -47,10 +47,9 @@ from typing import Any
 import numpy as np
 
 from atmos_warp.parameters import PER_WAVELENGTH_KEYS, AtmosphereParameters
-from atmos_warp.spectrum import bruneton_radiance_to_luminance_factors
 from atmos_warp.tables import AtmosphereTables
 
-from .engine_export import engine_rgb_channels, folder_output
+from .engine_export import engine_rgb_channels, folder_output, luminance_factors
 from .table_export import export_tables_as_exr
 
 #: The first commit of Bruneton's repository whose functions.glsl reads our tables (exact mu_s mapping).
@@ -58,9 +57,6 @@ BRUNETON_COMMIT = "d9954923ccd810be2d4443268a182bcb96544c1e"
 BRUNETON_COMMIT_TEXT = "d995492 (2020-11-22, 'More precise mapping for mu_s in single scattering')"
 #: His demo's kLengthUnitInMeters: the header's lengths are in km.
 LENGTH_UNIT_M = 1000.0
-#: model.cc: SKY_SPECTRAL_RADIANCE_TO_LUMINANCE assumes a lambda^-3 sky, the sun's a flat one.
-SKY_LAMBDA_POWER = -3.0
-SUN_LAMBDA_POWER = 0.0
 EXPORT_FORMAT_VERSION = 1
 _EXAMPLE_FILES = ("atmosphere_api.glsl", "load_textures.py", "sky_example.frag")
 
@@ -118,19 +114,6 @@ def density_profiles_km(parameters: AtmosphereParameters) -> dict[str, str]:
             _layer(linear_term_per_km=-1.0 / half_width, constant_term=1.0 + center / half_width),
         ),
     }
-
-
-def luminance_factors(parameters: AtmosphereParameters) -> tuple[np.ndarray, np.ndarray]:
-    """model.cc's SKY_ and SUN_SPECTRAL_RADIANCE_TO_LUMINANCE (lm nm / W) for this atmosphere's R, G, B."""
-    channels = engine_rgb_channels(parameters)
-    rgb_nm = [parameters.wavelengths_nm[i] for i in channels]
-    sky, sun = (
-        bruneton_radiance_to_luminance_factors(
-            parameters.wavelengths_nm, parameters.solar_irradiance_w_m2_nm, power, channel_wavelengths_nm=rgb_nm
-        )
-        for power in (SKY_LAMBDA_POWER, SUN_LAMBDA_POWER)
-    )
-    return sky, sun
 
 
 def _definitions() -> str:

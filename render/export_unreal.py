@@ -33,8 +33,7 @@ import numpy as np
 from atmos_warp.parameters import AtmosphereParameters
 from atmos_warp.spectrum import linear_srgb_to_luminance, srgb_encode
 
-from .engine_export import engine_rgb_channels, folder_output
-from .export_bruneton_glsl import SUN_LAMBDA_POWER, luminance_factors
+from .engine_export import SUN_LAMBDA_POWER, engine_rgb_channels, folder_output, luminance_factors
 
 KM = 1000.0
 EXPORT_FORMAT_VERSION = 1

@@ -38,7 +38,7 @@ from atmos_warp.lookups import TableLookup
 from atmos_warp.parameters import SPECTRAL_WAVELENGTHS_NM, earth, hillaire_earth
 from atmos_warp.tables import AtmosphereTables, table_sizes
 from render import export_bruneton_glsl as glsl
-from render.engine_export import engine_rgb_channels
+from render.engine_export import engine_rgb_channels, luminance_factors
 from render.export_unreal import sky_atmosphere_settings
 from test_bad_input import assert_user_error, run_cli
 
@@ -115,6 +115,14 @@ def test_textures_have_brunetons_3d_layout_and_combined_alpha():
         assert combined["scattering_texture"][ir, imu, x, 3] == tables.single_mie_scattering[ir, imu, inu, imu_s, red]
 
 
+def test_luminance_vectors_of_the_spectral_earth_are_brunetons_demo_values():
+    """His published generated shader (demo Earth, 48 solar samples 360..830 nm) has these; our
+    47-sample Earth (360..820 nm) gives them within the CIE weight beyond 820 nm."""
+    sky, sun = luminance_factors(earth(SPECTRAL_WAVELENGTHS_NM))
+    np.testing.assert_allclose(sky, [114974.916437, 71305.954816, 65310.548555], rtol=1e-4)
+    np.testing.assert_allclose(sun, [98242.786222, 69954.398112, 66475.012354], rtol=1e-4)
+
+
 def test_old_bruneton_functions_are_refused(tmp_path):
     loader = load_exported_loader(REPO / "render" / "bruneton_glsl")
     exact = "Length D = DistanceToTopAtmosphereBoundary(\n      atmosphere, atmosphere.bottom_radius, atmosphere.mu_s_min);"
@@ -167,6 +175,19 @@ def test_unreal_settings_give_back_the_atmosphere():
     light = settings["directional_light"]
     np.testing.assert_allclose(light["SourceAngle"]["value"], np.degrees(2 * parameters.sun_angular_radius_rad))
     assert light["Intensity"]["value"] > 0 and any("Henyey-Greenstein" in note for note in settings["not_mapped"])
+
+
+def test_unreal_sun_illuminance_is_the_solar_spectrum_seen_by_the_eye():
+    """With the spectral Earth, the Directional Light's lux is 683 lm/W times the integral of the
+    solar spectrum against ybar (Bruneton's flat sun factors make each channel the spectrum's sRGB)."""
+    from atmos_warp.spectrum import luminance_cd_m2
+    from render.export_unreal import directional_light
+
+    parameters = earth(SPECTRAL_WAVELENGTHS_NM)
+    lux = directional_light(parameters)["Intensity"]["value"]
+    expected = float(luminance_cd_m2(np.array(parameters.solar_irradiance_w_m2_nm), parameters.wavelengths_nm))
+    np.testing.assert_allclose(lux, expected, rtol=1e-4)
+    assert 1.2e5 < lux < 1.4e5  # the Sun above the atmosphere: about 128 000 - 133 000 lux
 
 
 # ------------------------------------------------------------------------------------ CLI
@@ -513,7 +534,7 @@ def test_the_header_holds_the_atmosphere_in_brunetons_names_and_units(gl_results
     s = tables.sizes
     assert list(h[7]) == [s.transmittance_mu, s.transmittance_r, s.irradiance_mu_s, s.irradiance_r]
     assert list(h[8]) == [s.scattering_r, s.scattering_mu, s.scattering_mu_s, s.scattering_nu]
-    sky, sun = glsl.luminance_factors(p)
+    sky, sun = luminance_factors(p)
     np.testing.assert_allclose(h[9, :3], sky, rtol=1e-6)
     np.testing.assert_allclose(h[10, :3], sun, rtol=1e-6)
     # his mu_s mapping constant A from the header's fields (float32) against ours (float64)
