@@ -1,5 +1,5 @@
-"""What every engine export shares: the three channels engines call R, G, B, and an output folder
-that appears whole or not at all.
+"""What every engine export shares: the three channels engines call R, G, B, Bruneton's luminance
+factors for them, and an output folder that appears whole or not at all.
 
 Engines that take one value per colour channel (Bruneton's GLSL model in radiance mode, Unreal's
 SkyAtmosphere) mean the channels R, G, B at 680, 550 and 440 nm: Bruneton's `model.h` names

@@ -8,8 +8,8 @@ The GLSL export is checked in a headless GL context (EGL; Mesa's llvmpipe works 
   mapping's A from the header's fields against ours;
 * the texture files, uploaded by the exported loader, fetched texel by texel in GL against
   the tables (the 3D layout: x = nu * MU_S + mu_s, y = mu, z = r);
-* GetSkyRadiance at a few views and suns against `atmos_warp.lookups` (what `atmos-warp
-  radiance` prints), within 1e-3. Bruneton's own functions.glsl is not in this repository:
+* GetSkyRadiance at 19 views x 5 suns (zenith to 98 deg) from 4 altitudes (0 m to 12 km)
+  against the lookups of `atmos-warp radiance` on the same tables (in float64), within 1e-3. Bruneton's own functions.glsl is not in this repository:
   this runs our port of it (render/shaders/atmosphere_functions.glsl), whose atmosphere uniforms
   are set from the header's values as the GPU read them; with ATMOS_WARP_BRUNETON_SHADERS=
   <his checkout>/atmosphere, it also runs his unmodified functions.glsl with the header and
@@ -34,7 +34,8 @@ import pytest
 from app.cli import main
 from atmos_warp import reference
 from atmos_warp.errors import OptionError
-from atmos_warp.lookups import TableLookup
+from atmos_warp.lookups import sky_coordinates
+from atmos_warp.precompute import AtmospherePrecomputation
 from atmos_warp.parameters import SPECTRAL_WAVELENGTHS_NM, earth, hillaire_earth
 from atmos_warp.tables import AtmosphereTables, table_sizes
 from render import export_bruneton_glsl as glsl
@@ -342,7 +343,7 @@ GL_CHILD = textwrap.dedent(
     # 3. GetSkyRadiance: our port with the header's values, or his functions.glsl.
     arrays = loader.read_textures(folder)
     h = results["header"]
-    def sky_setup(program, layer):
+    def sky_setup(program, layer_index):
         uniform(program, "bottom_radius", h[0, 0]); uniform(program, "top_radius", h[0, 1])
         uniform(program, "sun_angular_radius", h[0, 2]); uniform(program, "mie_phase_function_g", h[0, 3])
         uniform(program, "solar_irradiance", *h[1, :3]); uniform(program, "atmosphere_h", h[2, 3])
@@ -354,12 +355,18 @@ GL_CHILD = textwrap.dedent(
         loader.bind_textures(program, textures)
         if "single_mie_scattering_texture" not in arrays:
             return  # combined textures: Bruneton's functions only
-        # the port's 2D layers: r = R (layer 0) and the camera's layer
+        # the port's 2D layers: r = R (layer 0) and the camera's, blended in float64 between the two
+        # layers around its fractional index as the trilinear lookup does (render/preview does so too)
+        def layer(source, index):
+            low = min(int(np.floor(index)), arrays[source].shape[0] - 1)
+            high = min(low + 1, arrays[source].shape[0] - 1)
+            f = index - low
+            return ((1.0 - f) * arrays[source][low].astype(np.float64) + f * arrays[source][high]).astype(np.float32)
         for offset, (name, source, index) in enumerate((
-                ("scattering_ground_texture", "scattering_texture", 0),
-                ("single_mie_scattering_ground_texture", "single_mie_scattering_texture", 0),
-                ("scattering_camera_texture", "scattering_texture", layer),
-                ("single_mie_scattering_camera_texture", "single_mie_scattering_texture", layer))):
+                ("scattering_ground_texture", "scattering_texture", 0.0),
+                ("single_mie_scattering_ground_texture", "single_mie_scattering_texture", 0.0),
+                ("scattering_camera_texture", "scattering_texture", layer_index),
+                ("single_mie_scattering_camera_texture", "single_mie_scattering_texture", layer_index))):
             unit = 8 + offset
             handle = GL.glGenTextures(1)
             GL.glActiveTexture(GL.GL_TEXTURE0 + unit)
@@ -368,7 +375,7 @@ GL_CHILD = textwrap.dedent(
                 GL.glTexParameteri(GL.GL_TEXTURE_2D, p, GL.GL_LINEAR)
             for p in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
                 GL.glTexParameteri(GL.GL_TEXTURE_2D, p, GL.GL_CLAMP_TO_EDGE)
-            data = np.ascontiguousarray(arrays[source][index])
+            data = np.ascontiguousarray(layer(source, index))
             GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGB32F, data.shape[1], data.shape[0], 0, GL.GL_RGB, GL.GL_FLOAT, data)
             uniform(program, name, unit)
 
@@ -384,12 +391,12 @@ GL_CHILD = textwrap.dedent(
     for kind, program in programs.items():
         for camera in job["cameras"]:
             def setup(program, camera=camera):
-                sky_setup(program, camera["layer"])
+                sky_setup(program, camera["layer_index"])
                 uniform(program, "camera", 0.0, 0.0, camera["r_km"])
                 uniform(program, "camera_altitude", camera["altitude_km"])
                 GL.glUniform3fv(GL.glGetUniformLocation(program, "views"), len(views), views)
                 GL.glUniform3fv(GL.glGetUniformLocation(program, "suns"), len(suns), suns)
-            results[f"sky_{kind}_{camera['layer']}"] = draw(program, len(views), len(suns), setup)
+            results[f"sky_{kind}_{camera['name']}"] = draw(program, len(views), len(suns), setup)
     np.savez(out_path, header=results["header"], **{f"texels_{k}": v for k, v in results["texels"].items()},
              **{k: v for k, v in results.items() if k.startswith("sky_")})
     '''
@@ -453,7 +460,7 @@ FETCH_MAIN = textwrap.dedent(
 SKY_MAIN = """
 uniform vec3 camera;            // km from the planet centre
 uniform float camera_altitude;  // km
-uniform vec3 views[16];
+uniform vec3 views[24];
 uniform vec3 suns[8];
 out vec4 value;
 void main() {
@@ -474,19 +481,27 @@ SUN_ZENITHS_DEG = (20.0, 60.0, 85.0, 93.0, 98.0)
 
 
 def sky_job(tables):
-    """Views (relative to the sun's azimuth, 0), suns, and cameras on two r layers of the tables."""
+    """Views (azimuths relative to the sun's, at 0), suns, and cameras from the ground to 12 km.
+
+    Bruneton's float32 r * r - R * R (km^2, resolved to ~4 km^2 only) misplaces the horizon below
+    about 1 km (measured at 63 m, Bruneton-size tables: 2.9e-3 off a view 2 deg below the horizon);
+    our port's cancellation-free geometry does not: his code is checked from 1 km up.
+    """
     views = [(0.0, 0.0, 1.0)] + [
         (np.sin(np.radians(z)) * np.cos(np.radians(a)), np.sin(np.radians(z)) * np.sin(np.radians(a)), np.cos(np.radians(z)))
         for z in VIEW_ZENITHS_DEG[1:] for a in VIEW_AZIMUTHS_DEG
-    ][:15]
+    ]
     suns = [(np.sin(np.radians(z)), 0.0, np.cos(np.radians(z))) for z in SUN_ZENITHS_DEG]
     p = tables.parameters
     R, H = p.bottom_radius_m, np.sqrt(p.top_radius_m**2 - p.bottom_radius_m**2)
+    rho_1 = H / (tables.sizes.scattering_r - 1)  # on the second layer: the 3D texture's r is exact there
     cameras = []
-    for layer in (0, 1):  # r at the layer's texel centre, where the port's 2D layer is the 3D texture's
-        rho = H * layer / (tables.sizes.scattering_r - 1)
-        r = np.sqrt(rho**2 + R**2)
-        cameras.append({"layer": layer, "r_km": r / 1000.0, "altitude_km": (r - R) / 1000.0})
+    for name, altitude_m in (("ground", 0.0), ("50m", 50.0), ("layer1", np.sqrt(rho_1**2 + R**2) - R), ("12km", 12e3)):
+        r = R + altitude_m
+        rho = np.sqrt(altitude_m * (2 * R + altitude_m))
+        cameras.append({"name": name, "r_km": float(r / 1e3), "altitude_km": float(altitude_m / 1e3),
+                        "layer_index": float(rho / H * (tables.sizes.scattering_r - 1)),
+                        "bruneton": bool(altitude_m >= 1e3 or altitude_m == 0)})
     job = {"readback_main": READBACK_MAIN, "fetch_main": FETCH_MAIN, "views": views, "suns": suns, "cameras": cameras,
            "port_main": SKY_MAIN % PORT_CALL, "bruneton_main": SKY_MAIN % BRUNETON_CALL}
     bruneton = os.environ.get("ATMOS_WARP_BRUNETON_SHADERS")
@@ -573,22 +588,26 @@ def test_the_texture_files_load_in_gl_in_brunetons_layout(gl_results, exported, 
 
 @pytest.mark.parametrize("kind", ["port", "bruneton"])
 def test_get_sky_radiance_on_the_export_reproduces_the_lookups(gl_results, kind):
+    """GetSkyRadiance in GL against the tables' lookups in float64: the same interpolation, exact
+    (the float32 lookups of `atmos-warp radiance` are themselves 3.6e-3 off, measured 63 m above the
+    ground 2 deg below the horizon with Bruneton-size tables)."""
     results, job, tables = gl_results
     if kind == "bruneton" and "bruneton_functions" not in job:
         pytest.skip("Bruneton's functions.glsl is not in this repository: set ATMOS_WARP_BRUNETON_SHADERS=<checkout>/atmosphere")
-    lookup = TableLookup(tables)
+    lookup = AtmospherePrecomputation.from_tables(tables, precision="float64")
     views = np.array(job["views"])
     suns = np.array(job["suns"])
     worst = 0.0
     for camera in job["cameras"]:
-        gl = results[f"sky_{kind}_{camera['layer']}"][..., :3].astype(np.float64)  # (suns, views, 3)
-        view_zenith = np.arccos(np.clip(views[:, 2], -1, 1))
-        view_azimuth = np.arctan2(views[:, 1], views[:, 0])
-        sun_zenith = np.arccos(suns[:, 2])
-        expected, _ = lookup.sky_radiance(
-            camera["altitude_km"] * 1e3, view_zenith[None, :], sun_zenith[:, None], view_azimuth[None, :]
+        if kind == "bruneton" and not camera["bruneton"]:
+            continue
+        gl = results[f"sky_{kind}_{camera['name']}"][..., :3].astype(np.float64)  # (suns, views, 3)
+        coordinates = sky_coordinates(
+            tables.parameters, camera["altitude_km"] * 1e3, np.arccos(np.clip(views[:, 2], -1, 1))[None, :],
+            np.arccos(suns[:, 2])[:, None], np.arctan2(views[:, 1], views[:, 0])[None, :],
         )
-        expected = expected.reshape(gl.shape)
+        radiance, _ = lookup.sky_radiance(*coordinates)
+        expected = lookup.to_channels(radiance).reshape(gl.shape)
         scale = np.abs(expected).max(axis=(1, 2), keepdims=True)  # per sun: twilight skies are darker
         error = np.abs(gl - expected) / np.maximum(np.abs(expected), 1e-2 * scale)
         worst = max(worst, float(error.max()))
