@@ -23,14 +23,15 @@ Choices, and why:
 * Channels: r, g, b = 680, 550, 440 nm, his kLambdaR, G, B (render/engine_export.py).
 * Numbers: 9 significant digits (exact in float32), where model.cc's std::to_string keeps 6
   decimals (8.5017e-5 km^-1 becomes 0.000085; below 5e-7 km^-1 a coefficient becomes 0).
-* Luminance vectors: Bruneton's k_r, k_g, k_b (atmos_warp.spectrum) from our solar spectrum
+* Luminance vectors: Bruneton's k_r, k_g, k_b (render/engine_export.py) from our solar spectrum
   over our wavelengths, as model.cc computes them from the spectrum it is given: with the
   Earth preset's 3 wavelengths that spectrum is 3 samples; with `--preset earth --wavelengths
   spectral` it is his demo's and the vectors are his demo's.
 * His shaders must be from commit d995492 (Nov 2020) on: before it, his mu_s mapping used
   A = -2 mu_s_min R / (H - (Rt - R)) instead of the exact D(R, mu_s_min), a different texture
   coordinate for every sun below the zenith, so older functions.glsl read our tables at the
-  wrong mu_s (twilight skies 10-78 % off). load_textures.py refuses such a functions.glsl.
+  wrong mu_s (measured with that line restored: 7 % off for a sun at 85 deg from the zenith, 37 %
+  at 93 deg, 97 % at 98 deg). load_textures.py refuses such a functions.glsl.
 """
 
 from __future__ import annotations
@@ -54,7 +55,6 @@ from .table_export import export_tables_as_exr
 
 #: The first commit of Bruneton's repository whose functions.glsl reads our tables (exact mu_s mapping).
 BRUNETON_COMMIT = "d9954923ccd810be2d4443268a182bcb96544c1e"
-BRUNETON_COMMIT_TEXT = "d995492 (2020-11-22, 'More precise mapping for mu_s in single scattering')"
 #: His demo's kLengthUnitInMeters: the header's lengths are in km.
 LENGTH_UNIT_M = 1000.0
 EXPORT_FORMAT_VERSION = 1

@@ -58,7 +58,7 @@ def check_functions_glsl(text: str, path="functions.glsl") -> None:
     if _OLD_MU_S_MAPPING.search(text) or not _EXACT_MU_S_MAPPING.search(text):
         raise ValueError(
             f"{path}: its mu_s mapping predates Bruneton's commit d995492 (Nov 2020); these tables need "
-            "the exact mapping of that commit or later (older shaders get twilight skies 10-78 % wrong)"
+            "the exact mapping of that commit or later (older shaders are 7 % off at sunset, 37-97 % at twilight)"
         )
 
 
