@@ -5,8 +5,10 @@ height = r; scattering and single Mie as his 3D texture (width NU * MU_S, height
 with the R depth slices stacked top to bottom into one 2D atlas of height R * MU. Row 0 of every
 image is texel row 0 (v = 0 at the top of the file). Three wavelengths per image, in the order of
 `wavelengths_nm` as R, G, B; more wavelengths make one image per group of three (the last padded
-by repeating its last wavelength). A tone-mapped PNG goes beside each EXR for a look, and the
-manifest JSON beside them all.
+by repeating its last wavelength). The EXRs are data: channels are wavelengths, not colours.
+For a look, one tone-mapped PNG per table shows its colour (all wavelengths through the one
+wavelengths -> linear sRGB conversion of atmos_warp.spectrum, as render and preview use), and
+the manifest JSON goes beside them all.
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from atmos_warp.atomic_io import write_text_atomic
+from atmos_warp.image_io import auto_exposure, tonemap_to_srgb8, write_exr, write_png
+from atmos_warp.spectrum import spectral_radiance_to_linear_srgb
 from atmos_warp.tables import AtmosphereTables
-
-from atmos_warp.image_io import write_hdr_and_preview
 
 
 def _as_images(tables: AtmosphereTables) -> dict[str, np.ndarray]:
@@ -44,8 +46,9 @@ def export_tables_as_exr(tables: AtmosphereTables, folder: str | Path) -> list[P
             suffix = "" if channels == 3 else f"_{'_'.join(f'{wavelengths[i]:g}' for i in indices)}nm"
             path = folder / f"{name}{suffix}.exr"
             metadata = {"table": name, "wavelengths_nm": json.dumps([wavelengths[i] for i in indices])}
-            png, _ = write_hdr_and_preview(path, np.ascontiguousarray(image[..., indices], dtype=np.float32), metadata)
-            written += [path, png]
+            written.append(write_exr(path, np.ascontiguousarray(image[..., indices], dtype=np.float32), metadata))
+        colour = np.maximum(spectral_radiance_to_linear_srgb(image, wavelengths), 0.0)
+        written.append(write_png(folder / f"{name}.png", tonemap_to_srgb8(colour, auto_exposure(colour))))
     manifest = folder / "manifest.json"
     write_text_atomic(manifest, json.dumps(tables.manifest(), indent=2) + "\n")
     written.append(manifest)

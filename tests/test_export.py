@@ -613,3 +613,20 @@ def test_get_sky_radiance_on_the_export_reproduces_the_lookups(gl_results, kind)
         worst = max(worst, float(error.max()))
         assert error.max() <= TOLERANCE, (camera, np.unravel_index(error.argmax(), error.shape), error.max())
     print(f"GetSkyRadiance ({kind}) against the lookups: worst relative difference {worst:.2e}")
+
+
+def test_table_exr_previews_show_colour_whatever_the_order_of_the_wavelengths(tmp_path):
+    """The EXRs hold wavelengths as channels (data); the PNG beside them shows the table's colour."""
+    from PIL import Image
+
+    from render.table_export import export_tables_as_exr
+
+    pngs = []
+    for order in ((680.0, 550.0, 440.0), (440.0, 680.0, 550.0)):
+        tables = AtmospherePrecomputation(earth(order), "tiny", 2).run().tables()
+        folder = tmp_path / "_".join(f"{w:g}" for w in order)
+        export_tables_as_exr(tables, folder)
+        pngs.append(np.asarray(Image.open(folder / "scattering.png"), dtype=float))
+    assert np.max(np.abs(pngs[0] - pngs[1])) <= 1.0
+    red, green, blue = pngs[0].reshape(-1, 3).mean(axis=0)
+    assert blue > green > red  # Rayleigh's sky is blue in any channel order
