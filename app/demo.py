@@ -103,7 +103,8 @@ def run_demo(
     from fit.solve import fit_atmosphere
     from atmos_warp.cameras import Camera
     from render.image import render_image, render_single_vs_multiple, write_render
-    from atmos_warp.image_io import auto_exposure, read_image, tonemap_to_srgb8, write_png
+    from atmos_warp.image_io import auto_exposure, tonemap_to_srgb8, write_png
+    from atmos_warp.image_reading import read_image
 
     from atmos_warp.atomic_io import ensure_writable_folder, write_text_atomic
     from atmos_warp.cache import cached_tables

@@ -38,9 +38,10 @@ def _per_photo(values: list | None, name: str, n_photos: int) -> list:
 def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     """Sky samples of every --photo (one group each), and the PhotoSamples for the residual images."""
     from atmos_warp.cameras import Camera
-    from atmos_warp.image_io import read_image
+    from atmos_warp.exif import PhotoExif, read_exif
+    from atmos_warp.image_reading import read_image
 
-    from fit.photo import photo_to_samples
+    from fit.photo import options_from_exif, photo_to_samples
     from fit.samples import concatenate
 
     n = len(args.photo)
@@ -53,17 +54,25 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     for index, path in enumerate(args.photo):
         image = read_image(path)
         height, width = image.rgb.shape[:2]
-        camera = Camera(args.camera, width, height, fov_deg=args.fov, yaw_deg=args.yaw, pitch_deg=args.pitch, roll_deg=args.roll)
+        options = options_from_exif(
+            PhotoExif() if args.no_exif else read_exif(path), str(path), camera_model=args.camera, width=width,
+            height=height, orientation=image.orientation, time=times[index], lat=args.lat, lon=args.lon,
+            heading_deg=args.heading, fov_deg=args.fov,
+            sun_given=bool(pixels[index]) or zeniths[index] is not None or azimuths[index] is not None,
+        )
+        if options.from_exif:
+            print(f"[atmos-warp] {path}: from EXIF: {'; '.join(options.from_exif)}", file=sys.stderr)
+        camera = Camera(args.camera, width, height, fov_deg=options.fov_deg, yaw_deg=args.yaw, pitch_deg=args.pitch, roll_deg=args.roll)
         result = photo_to_samples(
             image,
             camera,
             sun_pixel=_parse_pixel(pixels[index]) if pixels[index] else None,
             sun_zenith_deg=zeniths[index],
             sun_azimuth_deg=azimuths[index],
-            time=times[index],
-            lat=args.lat,
-            lon=args.lon,
-            heading_deg=args.heading,
+            time=options.time,
+            lat=options.lat,
+            lon=options.lon,
+            heading_deg=options.heading_deg,
             user_mask=masks[index],
             n_samples=args.samples_per_photo,
             altitude_m=args.altitude_m,
@@ -303,16 +312,21 @@ def command_validate(args) -> None:
 
 
 def _add_photo_options(p) -> None:
-    p.add_argument("--photo", action="append", type=Path, help="a photo (EXR linear, PNG/JPEG sRGB); repeat for several")
+    p.add_argument("--photo", action="append", type=Path,
+                   help="a photo (EXR, HDR, TIFF, PNG, JPEG or camera RAW such as DNG, CR2, NEF, ARW); repeat for several")
     p.add_argument("--camera", choices=("equirect", "fisheye-equidistant", "fisheye-equisolid", "pinhole"))
-    p.add_argument("--fov", type=float, help="field of view in degrees (pinhole: horizontal; fisheye: across the image)")
+    p.add_argument("--fov", type=float,
+                   help="field of view in degrees (pinhole: horizontal; fisheye: across the image); default: from EXIF")
+    p.add_argument("--no-exif", action="store_true",
+                   help="ignore the photos' EXIF (by default it fills --time, --lat, --lon, --heading and --fov when not given)")
     p.add_argument("--yaw", type=float, default=0.0, help="camera heading (compass, degrees)")
     p.add_argument("--pitch", type=float, default=0.0, help="camera elevation (degrees)")
     p.add_argument("--roll", type=float, default=0.0, help="camera roll (degrees)")
     p.add_argument("--sun-pixel", action="append", help="COL,ROW of the sun's centre (per photo)")
     p.add_argument("--sun-zenith", action="append", type=float, help="sun zenith in degrees (per photo)")
     p.add_argument("--sun-azimuth", action="append", type=float, help="sun azimuth in the camera's world frame, degrees (per photo)")
-    p.add_argument("--time", action="append", help="ISO 8601 time with UTC offset (per photo), with --lat, --lon, --heading")
+    p.add_argument("--time", action="append",
+                   help="ISO 8601 time with UTC offset (per photo), with --lat, --lon, --heading; default: from EXIF")
     p.add_argument("--lat", type=float, help="latitude in degrees")
     p.add_argument("--lon", type=float, help="longitude in degrees (east positive)")
     p.add_argument("--heading", type=float, help="compass heading of the camera's zero azimuth / forward axis")

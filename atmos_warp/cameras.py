@@ -354,3 +354,20 @@ class Camera:
             theta = np.minimum(rho, width / 2.0) / f  # the edge's Jacobian for pixels just outside
             jacobian = np.divide(np.sin(theta), f**2 * theta, out=np.full_like(theta, 1.0 / f**2), where=theta > 0)
         return jacobian * share_inside_circle
+
+
+def fov_deg_of_focal_length(model: str, image_width: float, focal_length: float) -> float:
+    """The field of view across the image width (degrees) of a lens of `focal_length` (same unit as the width).
+
+    The inverse of `Camera.focal_length_px`: pinhole w/2 = f tan(fov/2), equidistant fisheye
+    w/2 = f fov/2, equisolid fisheye w/2 = 2 f sin(fov/4). Works in millimetres on the sensor
+    as well as in pixels. NaN for equirect (no lens).
+    """
+    half_width = float(image_width) / 2.0
+    if model == "pinhole":
+        return math.degrees(2.0 * math.atan(half_width / focal_length))
+    if model == "fisheye-equidistant":
+        return math.degrees(2.0 * half_width / focal_length)
+    if model == "fisheye-equisolid":
+        return math.degrees(4.0 * math.asin(min(1.0, half_width / (2.0 * focal_length))))
+    return math.nan

@@ -1,7 +1,8 @@
 """Turning a photograph of the sky into sky samples for a fit.
 
-The photograph is assumed to be linear sRGB (an HDR EXR, or an 8-bit PNG/JPEG that
-`atmos_warp.image_io.read_image` has decoded to linear), with an unknown exposure; the camera
+The photograph is assumed to be linear sRGB (an HDR EXR or HDR, a float TIFF, an 8/16-bit
+PNG/JPEG/TIFF or a camera RAW file that `atmos_warp.image_reading.read_image` has decoded to
+linear), with an unknown exposure; the camera
 model says which direction each pixel sees. `photo_to_samples` does four things:
 
 1. **The sun.** From exactly one of: a pixel (`sun_pixel`), angles (`sun_zenith_deg` +
@@ -20,8 +21,9 @@ model says which direction each pixel sees. `photo_to_samples` does four things:
      horizon 90 + acos(R / (R + h)) at altitude h);
    * `sun_disc`: within the sun's radius plus `sun_mask_deg` (default 3 deg) of the sun,
      where lens flare and the unresolved disc dominate;
-   * `clipped`: a channel at the sensor's ceiling (8-bit: within 2 % of the image's maximum;
-     EXR: a clamp plateau, or `clip_value`), or at or below zero (clipped at black);
+   * `clipped`: a channel at the sensor's ceiling (8/16-bit: within 2 % of the image's maximum;
+     RAW: a saturated sensor sample; EXR/HDR: a clamp plateau; or `clip_value`), or at or
+     below zero (clipped at black);
    * `non_sky`: buildings, trees, people, lamp posts, the sea (the heuristic below).
 
 3. **The sky heuristic.** A clear sky is smooth and bright and it is connected to the zenith:
@@ -63,6 +65,7 @@ import numpy as np
 from scipy import ndimage
 
 from atmos_warp.errors import InputFileError, OptionError
+from atmos_warp.image_reading import INTEGER_FORMATS
 
 from .samples import RGB_CHANNELS, SkySamples, wrap_azimuth_deg
 from atmos_warp.sun_position import sun_zenith_azimuth_deg
@@ -366,29 +369,116 @@ def _place_the_sun(
 
 
 # ----------------------------------------------------------------------------------------------
+# What EXIF fills in
+
+
+@dataclass
+class PhotoOptions:
+    """A photo's time, place, heading and field of view after EXIF filled those not given; `from_exif` says which.
+
+    Each entry of `from_exif` reads 'time 2013-09-24T13:10:00-04:00 (DateTimeOriginal +
+    OffsetTimeOriginal)', so that a command can print where every value came from.
+    """
+
+    time: str | None
+    lat: float | None
+    lon: float | None
+    heading_deg: float | None
+    fov_deg: float | None
+    from_exif: list[str] = field(default_factory=list)
+
+
+def options_from_exif(
+    exif, photo_name: str, *, camera_model: str, width: int, height: int, orientation: int = 1,
+    time=None, lat=None, lon=None, heading_deg=None, fov_deg=None, sun_given: bool = False,
+) -> PhotoOptions:
+    """Fill the options the user left out (None) from a photo's EXIF (`atmos_warp.exif.PhotoExif`).
+
+    * The field of view, for a lens camera, from the focal length (`atmos_warp.exif.field_of_view_deg`).
+    * The sun's time and place, only when the sun is not given otherwise (`sun_given`: a sun
+      pixel or angles) and only as a whole: time, latitude and longitude must all be known,
+      from the options or EXIF, or EXIF fills none of them (a GPS position without a capture
+      time is no sun). The compass heading (GPSImgDirection, true north) comes with them,
+      for a lens camera: a panorama's heading is the yaw of its first column, which EXIF
+      does not record.
+    * A capture time without a time zone (no OffsetTimeOriginal, no GPS time) is refused
+      when it would place the sun: an hour off is up to 15 degrees of sun, and no zone is
+      assumed. InputFileError naming the photo, which asks for the time with its offset.
+    """
+    from atmos_warp.exif import field_of_view_deg
+
+    filled = PhotoOptions(time=time, lat=lat, lon=lon, heading_deg=heading_deg, fov_deg=fov_deg)
+    notes = filled.from_exif
+    if fov_deg is None:
+        found = field_of_view_deg(exif, camera_model, width, height, orientation)
+        if found is not None:
+            filled.fov_deg = found[0]
+            notes.append(f"fov {found[0]:.2f} deg ({found[1]})")
+    if sun_given:
+        return filled
+    place_lat = lat if lat is not None else exif.lat_deg
+    place_lon = lon if lon is not None else exif.lon_deg
+    if place_lat is None or place_lon is None:
+        return filled
+    moment = None
+    if time is None:
+        moment = exif.capture_time()
+        if moment is None and exif.time_zone_unknown:
+            raise InputFileError(
+                f"photo {photo_name}: its EXIF capture time {exif.local_time} has no time zone (no OffsetTimeOriginal, "
+                f"no GPS time stamp), so the sun placed from it could be off by 15 degrees an hour: give the time "
+                f"with its UTC offset (--time {exif.local_time}+HH:MM), or the sun otherwise (--sun-pixel, --no-exif)"
+            )
+        if moment is None:
+            return filled  # EXIF's GPS position alone does not place the sun
+        filled.time = moment[0]
+        notes.append(f"time {moment[0]} ({moment[1]})")
+    if lat is None:
+        filled.lat = place_lat
+        notes.append(f"lat {place_lat:.6f} (GPSLatitude)")
+    if lon is None:
+        filled.lon = place_lon
+        notes.append(f"lon {place_lon:.6f} (GPSLongitude)")
+    if heading_deg is None and exif.heading_deg is not None and camera_model != "equirect":
+        filled.heading_deg = exif.heading_deg
+        notes.append(f"heading {exif.heading_deg:.1f} deg (GPSImgDirection, true north)")
+    return filled
+
+
+# ----------------------------------------------------------------------------------------------
 # Masks
 
 
-def clipped_pixels(rgb: np.ndarray, source_format: str, clip_value: float | None = None) -> np.ndarray:
+def clipped_pixels(
+    rgb: np.ndarray, source_format: str, clip_value: float | None = None, *,
+    integer_coded: bool | None = None, saturated: np.ndarray | None = None,
+) -> np.ndarray:
     """Pixels with a channel at the sensor's ceiling, or at or below zero: their values are not radiances.
 
-    The ceiling is `clip_value` if given. For an 8-bit photo (png, jpeg) it is the image's
-    maximum, and a channel within 2 % of it (about two codes at the top of the sRGB curve)
-    counts as clipped. For an EXR, a channel is clamped only if its maximum forms a plateau:
-    at least 16 pixels exactly at the maximum and more than in the 1 % below it (a smooth
-    bright sky or an unclipped sun has a peak, not a plateau); those pixels within 0.1 % of
-    the maximum are clipped.
+    `saturated` (H, W), when the file knows it (a camera RAW file: a sensor sample at its white
+    level), is clipped as it stands. The ceiling is `clip_value` if given. For an
+    integer-coded photo (8 or 16 bits: PNG, JPEG, TIFF; `integer_coded`, by default true for
+    png and jpeg) it is the image's maximum, and a channel within 2 % of it (about two codes
+    at the top of the 8-bit sRGB curve) counts as clipped. For a float file (EXR, HDR, float
+    TIFF), a channel is clamped only if its maximum forms a plateau: at least 16 pixels
+    exactly at the maximum and more than in the 1 % below it (a smooth bright sky or an
+    unclipped sun has a peak, not a plateau); those pixels within 0.1 % of the maximum are
+    clipped.
     """
     rgb = np.asarray(rgb, dtype=np.float64)
+    if integer_coded is None:
+        integer_coded = source_format in INTEGER_FORMATS
     with np.errstate(invalid="ignore"):
         finite = np.isfinite(rgb)
         clipped = np.any(finite & (rgb <= 0.0), axis=-1)
+        if saturated is not None:
+            clipped |= np.asarray(saturated, dtype=bool)
         if clip_value is not None:
             level = _finite_number("clip_value", clip_value, 0.0)
             return clipped | np.any(finite & (rgb >= 0.999 * level), axis=-1)
         if not finite.any():
             return clipped
-        if source_format in ("png", "jpeg"):
+        if integer_coded:
             level = float(rgb[finite].max())
             if level > 0:
                 clipped |= np.any(finite & (rgb >= 0.98 * level), axis=-1)
@@ -416,7 +506,7 @@ def _user_mask_keep(user_mask, height: int, width: int) -> np.ndarray:
     """
     source = "user mask"
     if isinstance(user_mask, (str, os.PathLike)):
-        from atmos_warp.image_io import read_image
+        from atmos_warp.image_reading import read_image
 
         source = f"user mask {user_mask}"
         mask = read_image(user_mask).rgb.mean(axis=-1) > 0.5
@@ -646,7 +736,7 @@ def photo_to_samples(
 ) -> PhotoSamples:
     """Find the sun, mask everything that is not clear sky, and draw `n_samples` RGB sky samples (module text).
 
-    `image` is a `atmos_warp.image_io.LoadedImage` (or an (H, W, 3) linear array, taken as HDR);
+    `image` is a `atmos_warp.image_reading.LoadedImage` (or an (H, W, 3) linear array, taken as HDR);
     `camera` a `atmos_warp.cameras.Camera` of the photo's size. The sun comes from exactly one of
     `sun_pixel` (continuous (col, row), pixel centres at +0.5), `sun_zenith_deg` +
     `sun_azimuth_deg` (compass, world frame), `time` (ISO 8601 with offset) + `lat` + `lon`,
@@ -679,7 +769,10 @@ def photo_to_samples(
         "user_mask": ~_user_mask_keep(user_mask, height, width) if user_mask is not None else np.zeros_like(valid),
         "below_horizon": zenith > horizon,
         "sun_disc": angle_from_direction_deg(directions, sun_direction) <= SUN_ANGULAR_RADIUS_DEG + margin,
-        "clipped": clipped_pixels(rgb, getattr(image, "source_format", "exr"), clip_value),
+        "clipped": clipped_pixels(
+            rgb, getattr(image, "source_format", "exr"), clip_value,
+            integer_coded=getattr(image, "integer_coded", None), saturated=getattr(image, "saturated", None),
+        ),
     }
     masked_by = np.zeros((height, width), dtype=np.uint8)
     for index, name in enumerate(REASONS[:-1]):

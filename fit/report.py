@@ -70,7 +70,7 @@ def write_fit_outputs(output_json_path, result, samples, photo=None, *, photo_im
     `result.model_values_final`). `photo`: for a photo fit, what `app.fit_command.photo_samples`
     returns per photo, a (PhotoSamples, image, camera) tuple, or a list of them (one row of
     image panels each); or a bare PhotoSamples, with `photo_image` (optional) the photograph,
-    an (H, W, 3) linear array or a `atmos_warp.image_io.LoadedImage`.
+    an (H, W, 3) linear array or a `atmos_warp.image_reading.LoadedImage`.
     """
     paths = output_paths(output_json_path)
     result.parameters.save(paths["parameters"])

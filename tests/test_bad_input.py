@@ -183,7 +183,7 @@ def test_photo_with_no_usable_sky(capsys, tmp_path):
 def test_photo_nan_pixels_are_masked_and_counted(tmp_path, sky_photo):
     from fit.photo import photo_to_samples
     from atmos_warp.cameras import Camera
-    from atmos_warp.image_io import read_image
+    from atmos_warp.image_reading import read_image
 
     image = read_image(sky_photo)
     rgb = image.rgb.copy()

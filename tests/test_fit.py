@@ -395,7 +395,7 @@ def test_the_fitted_sky_of_a_photo_residual_is_the_renderers_picture_of_the_fit(
     from fit.solve import FitResult
     from atmos_warp.cameras import Camera
     from render.image import render_image
-    from atmos_warp.image_io import LoadedImage
+    from atmos_warp.image_reading import LoadedImage
 
     parameters = earth().replace(mie_phase_g=0.7)
     camera = Camera("equirect", 96, 48)

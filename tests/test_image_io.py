@@ -17,12 +17,12 @@ from atmos_warp.image_io import (
     PREVIEW_EXPOSURE_KEY,
     auto_exposure,
     metadata_from_header,
-    read_image,
     tonemap_to_srgb8,
     write_exr,
     write_hdr_and_preview,
     write_png,
 )
+from atmos_warp.image_reading import read_image
 
 PHOTO = Path("/work/shared/data/photos/venice_sunset_1k.exr")
 needs_photo = pytest.mark.skipif(not PHOTO.exists(), reason="the bundled photo is not in ../shared")
@@ -145,10 +145,10 @@ def truncated_copy(source: Path, folder: Path) -> Path:
 @needs_photo
 def test_truncated_exr_is_refused_by_name_in_one_line(tmp_path, capfd):
     path = truncated_copy(PHOTO, tmp_path)
-    with pytest.raises(InputFileError, match=r"truncated\.exr.*truncated or corrupt: \(EXR_ERR") as error:
+    with pytest.raises(InputFileError, match=r"truncated\.exr.*truncated or corrupt: ") as error:
         read_image(path)
     assert "\n" not in str(error.value)
-    # The OpenEXR library's own messages (C++ stdout and stderr) are folded into the error.
+    # The library's own diagnosis is in the error, and nothing is printed beside it.
     assert capfd.readouterr() == ("", "")
 
 
@@ -179,9 +179,16 @@ def test_a_file_that_is_not_an_image_is_refused(tmp_path, name):
 
 
 def test_unsupported_extension_is_refused(tmp_path):
-    (tmp_path / "sky.hdr").write_bytes(b"#?RADIANCE\n")
-    with pytest.raises(InputFileError, match=r"sky\.hdr.*\.exr, \.png"):
-        read_image(tmp_path / "sky.hdr")
+    (tmp_path / "sky.gif").write_bytes(b"GIF89a")
+    with pytest.raises(InputFileError, match=r"sky\.gif.*\.exr, \.hdr, .*\.png.*\.dng"):
+        read_image(tmp_path / "sky.gif")
+
+
+def test_a_file_whose_content_is_another_format_than_we_read_is_refused(tmp_path):
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "sky.gif")
+    (tmp_path / "sky.png").write_bytes((tmp_path / "sky.gif").read_bytes())  # a GIF named .png
+    with pytest.raises(InputFileError, match=r"sky\.png holds a gif image: expected EXR, HDR, TIFF, PNG or JPEG"):
+        read_image(tmp_path / "sky.png")
 
 
 def test_a_folder_is_refused(tmp_path):
@@ -284,7 +291,7 @@ def test_truncated_16bit_png_is_refused(tmp_path):
     corrupt = bytearray((tmp_path / "deep.png").read_bytes())
     corrupt[60] ^= 0xFF  # inside the IDAT payload: the CRC no longer matches
     (tmp_path / "corrupt.png").write_bytes(bytes(corrupt))
-    with pytest.raises(InputFileError, match=r"corrupt\.png.*CRC"):
+    with pytest.raises(InputFileError, match=r"corrupt\.png.*truncated or corrupt"):
         read_image(tmp_path / "corrupt.png")
 
 

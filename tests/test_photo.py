@@ -19,7 +19,7 @@ from fit.photo import (
     zenith_azimuth_deg_of_directions,
 )
 from atmos_warp.cameras import Camera
-from atmos_warp.image_io import LoadedImage, read_image
+from atmos_warp.image_reading import LoadedImage, read_image
 
 VENICE = Path("/work/shared/data/photos/venice_sunset_1k.exr")
 needs_venice = pytest.mark.skipif(not VENICE.exists(), reason="the Venice HDR photo is not available")

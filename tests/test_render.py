@@ -20,7 +20,8 @@ from atmos_warp.precompute import precompute_tables
 from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS
 from atmos_warp.cameras import Camera, zenith_azimuth_from_direction
 from render.image import render_image, render_single_vs_multiple, write_render
-from atmos_warp.image_io import metadata_from_header, read_image
+from atmos_warp.image_io import metadata_from_header
+from atmos_warp.image_reading import read_image
 
 R = 6_360_000.0
 
