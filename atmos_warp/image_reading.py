@@ -13,7 +13,8 @@ scale), float32, shape (H, W, 3), row 0 at the top of the picture as it is meant
   files (EXR, HDR, 32-bit TIFF) are linear. The EXIF orientation is applied, so that the
   pixels stand as a viewer shows them (and `--sun-pixel` means what the user sees).
 * **rawpy** (LibRaw) reads camera RAW files (`RAW_EXTENSIONS`). The development is the
-  plainest one that keeps radiometry: bilinear demosaic, no automatic brightening, a linear
+  plainest one that keeps radiometry: bilinear demosaic, no automatic brightening (nor
+  LibRaw's lowering of the white level to a bright frame's maximum), a linear
   output curve (gamma 1, 1), the camera's own colour matrix to linear Rec.709 (sRGB primaries),
   and daylight white balance (the multipliers LibRaw derives from that colour matrix, so that
   a D65-neutral surface comes out grey; the photographer's as-shot balance would tint the sky).
@@ -28,7 +29,10 @@ from a camera LibRaw has no colour matrix for) raise one `InputFileError` naming
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -157,7 +161,18 @@ def _one_line(text: str) -> str:
 
 
 def _read_with_openimageio(path: Path) -> LoadedImage:
-    """An EXR, HDR, TIFF, PNG or JPEG file through OpenImageIO: the first subimage, RGB, decoded to linear."""
+    """An EXR, HDR, TIFF, PNG or JPEG file through OpenImageIO: the first subimage, RGB, decoded to linear.
+
+    libpng prints its diagnosis of a damaged file on the C stderr besides OpenImageIO's error:
+    it is captured, and replayed only when the read succeeds.
+    """
+    with _standard_error_captured() as messages:
+        image = _read_with_openimageio_quietly(path)
+    messages.replay()
+    return image
+
+
+def _read_with_openimageio_quietly(path: Path) -> LoadedImage:
     import OpenImageIO as oiio
 
     # PNG and TIFF store colour and alpha separately; OpenImageIO would premultiply the colour
@@ -266,39 +281,23 @@ def _read_camera_raw(path: Path) -> LoadedImage:
     """
     import rawpy
 
-    try:
-        raw = rawpy.imread(str(path))
-    except rawpy.LibRawFileUnsupportedError:
+    failure = None
+    with _standard_error_captured() as messages:
+        try:
+            developed, samples, black, white, flip = _develop(path, rawpy)
+        except rawpy.LibRawFileUnsupportedError:
+            failure = "unsupported"
+        except (rawpy.LibRawError, OSError) as error:
+            failure = _one_line(error)
+    if failure == "unsupported":
         raise InputFileError(
             f"image file {path} is not a camera RAW file LibRaw {'.'.join(map(str, rawpy.libraw_version))} can read "
             f"(an unsupported camera or format)"
-        ) from None
-    except (rawpy.LibRawError, OSError) as error:
-        raise InputFileError(f"image file {path} cannot be read as camera RAW: {_one_line(error)}") from None
-    with raw:
-        if not np.any(np.asarray(raw.rgb_xyz_matrix)):
-            raise InputFileError(
-                f"image file {path} comes from a camera LibRaw has no colour matrix for ({_camera_name(path)}): "
-                f"its colours cannot be converted to linear Rec.709; convert it to DNG with a colour profile"
-            )
-        try:
-            developed = raw.postprocess(
-                demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR,
-                output_color=rawpy.ColorSpace.sRGB,
-                gamma=(1.0, 1.0),
-                no_auto_bright=True,
-                output_bps=16,
-                use_camera_wb=False,
-                use_auto_wb=False,
-                highlight_mode=rawpy.HighlightMode.Ignore,
-                user_flip=0,
-            )
-            samples = np.asarray(raw.raw_image_visible)
-            black = np.asarray(raw.black_level_per_channel, dtype=np.float64)[np.asarray(raw.raw_colors_visible)]
-            white = float(raw.white_level)
-            flip = int(raw.sizes.flip)
-        except rawpy.LibRawError as error:
-            raise InputFileError(f"image file {path} is truncated or corrupt: {_one_line(error)}") from None
+        )
+    if failure is not None:
+        said = messages.text.strip().splitlines()
+        raise InputFileError(f"image file {path} is truncated or corrupt: {_one_line(said[-1]) if said else failure}")
+    messages.replay()
     sensor_saturated = samples >= black + RAW_SATURATION_FRACTION * (white - black)
     saturated = np.any(developed >= np.iinfo(np.uint16).max, axis=-1)
     if sensor_saturated.shape == saturated.shape:
@@ -310,6 +309,70 @@ def _read_camera_raw(path: Path) -> LoadedImage:
         rgb=upright(rgb, orientation), source_format="raw", nonfinite_pixels=0, header=header,
         integer_coded=False, saturated=np.ascontiguousarray(upright(saturated, orientation)), orientation=orientation,
     )
+
+
+def _develop(path: Path, rawpy) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int]:
+    """LibRaw's linear development (uint16 RGB), the raw samples, their black levels, the white level and LibRaw's flip."""
+    with rawpy.imread(str(path)) as raw:
+        # LibRaw's matrix from its camera table (rgb_xyz_matrix) or the file's own (a DNG's
+        # ColorMatrix, in color_matrix): with neither, its colours would be the sensor's own.
+        if not (np.any(np.asarray(raw.rgb_xyz_matrix)) or np.any(np.asarray(raw.color_matrix))):
+            raise InputFileError(
+                f"image file {path} comes from a camera LibRaw has no colour matrix for ({_camera_name(path)}): "
+                f"its colours cannot be converted to linear Rec.709; convert it to DNG with a colour profile"
+            )
+        developed = raw.postprocess(
+            demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR,
+            output_color=rawpy.ColorSpace.sRGB,
+            gamma=(1.0, 1.0),
+            no_auto_bright=True,
+            output_bps=16,
+            use_camera_wb=False,
+            use_auto_wb=False,
+            highlight_mode=rawpy.HighlightMode.Ignore,
+            adjust_maximum_thr=0.0,  # else LibRaw takes a bright frame's maximum for the white level
+            user_flip=0,
+        )
+        samples = np.array(raw.raw_image_visible)  # a copy: the view dies with LibRaw's buffer
+        black = np.asarray(raw.black_level_per_channel, dtype=np.float64)[np.array(raw.raw_colors_visible)]
+        return developed, samples, black, float(raw.white_level), int(raw.sizes.flip)
+
+
+class _CapturedText:
+    """What a native library wrote to file descriptor 2 while captured; `replay` writes it out."""
+
+    text = ""
+
+    def replay(self):
+        if self.text:
+            sys.stderr.write(self.text)
+            sys.stderr.flush()
+
+
+@contextlib.contextmanager
+def _standard_error_captured():
+    """Send file descriptor 2 to a temporary file for the duration, and collect what was written.
+
+    LibRaw reports a damaged file by printing to the C stderr ("...: Unexpected end of file")
+    before rawpy raises; the CLI promises one line, so the reader folds that text into its
+    error instead, and replays it only when the read succeeds (a warning stays a warning).
+    """
+    captured = _CapturedText()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield captured
+        return
+    sys.stderr.flush()
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield captured
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            captured.text = sink.read().decode("utf-8", "replace")
 
 
 def _grown_by_one_pixel(mask: np.ndarray) -> np.ndarray:

@@ -216,6 +216,7 @@ def find_sun_in_image(
     min_contrast: float = 20.0,
     min_contrast_clipped: float = 3.0,
     max_radius_deg: float = MAX_SUN_BLOB_RADIUS_DEG,
+    clipped: np.ndarray | None = None,
 ) -> tuple[float, float] | None:
     """The sun's continuous (col, row): the intensity-weighted centroid of the brightest compact blob, or None.
 
@@ -226,8 +227,10 @@ def find_sun_in_image(
     in a fisheye) and mapped back to a pixel. None if nothing stands out: a peak less than
     `min_contrast` times the median luminance of the sky (the pixels above the horizon), or,
     when the peak is a clipped plateau (at least 4 pixels at exactly the peak: an 8-bit sun
-    cannot be brighter than white), less than `min_contrast_clipped` times it; or if no
-    blob among the brightest is compact (a saturated wall, cloud or glow).
+    cannot be brighter than white; or at least 4 of the `clipped` pixels (H, W), when given,
+    above half the peak: a JPEG's or a RAW file's clipped sun is not one value, as the DCT or
+    the demosaic mixes its edge), less than `min_contrast_clipped` times it; or if no blob
+    among the brightest is compact (a saturated wall, cloud or glow).
     """
     rgb = np.asarray(rgb)
     _check_image_matches_camera(rgb, camera, "the image")
@@ -242,6 +245,8 @@ def find_sun_in_image(
     reference = float(np.median(reference_pixels))
     peak = float(luminance[usable].max())
     clipped_peak = np.count_nonzero(usable & (luminance == peak)) >= 4
+    if clipped is not None:
+        clipped_peak |= np.count_nonzero(usable & np.asarray(clipped, bool) & (luminance >= 0.5 * peak)) >= 4
     if not peak > 0 or peak < (min_contrast_clipped if clipped_peak else min_contrast) * reference:
         return None
     for fraction in (0.5, 0.8, 0.95):
@@ -302,7 +307,7 @@ def _sun_on_the_image(camera, zenith_deg: float, azimuth_deg: float) -> tuple[fl
 
 def _place_the_sun(
     rgb, camera, *, sun_pixel, sun_zenith_deg, sun_azimuth_deg, time, lat, lon, heading_deg,
-    altitude_m, horizon_deg,
+    altitude_m, horizon_deg, clipped=None,
 ) -> _SunPlacement:
     """The sun from exactly one option (or found in the image), refusing a 'visible' sun below the horizon."""
     given = {
@@ -349,7 +354,7 @@ def _place_the_sun(
             )
         source, what = "sun_pixel", f"the given sun_pixel ({col:g}, {row:g})"
     else:
-        found = find_sun_in_image(rgb, camera)
+        found = find_sun_in_image(rgb, camera, clipped=clipped)
         if found is None:
             raise OptionError(
                 "no sun option given and no sun found in the image: give sun_pixel, "
@@ -754,9 +759,14 @@ def photo_to_samples(
     altitude = _finite_number("altitude_m", altitude_m)
     margin = _finite_number("sun_mask_deg", sun_mask_deg, 0.0, 180.0)
     horizon = horizon_zenith_deg(altitude, bottom_radius_m)
+    clipped = clipped_pixels(
+        rgb, getattr(image, "source_format", "exr"), clip_value,
+        integer_coded=getattr(image, "integer_coded", None), saturated=getattr(image, "saturated", None),
+    )
     sun = _place_the_sun(
         rgb, camera, sun_pixel=sun_pixel, sun_zenith_deg=sun_zenith_deg, sun_azimuth_deg=sun_azimuth_deg,
         time=time, lat=lat, lon=lon, heading_deg=heading_deg, altitude_m=altitude, horizon_deg=horizon,
+        clipped=clipped,
     )
 
     directions, valid = camera.pixel_directions()
@@ -769,10 +779,7 @@ def photo_to_samples(
         "user_mask": ~_user_mask_keep(user_mask, height, width) if user_mask is not None else np.zeros_like(valid),
         "below_horizon": zenith > horizon,
         "sun_disc": angle_from_direction_deg(directions, sun_direction) <= SUN_ANGULAR_RADIUS_DEG + margin,
-        "clipped": clipped_pixels(
-            rgb, getattr(image, "source_format", "exr"), clip_value,
-            integer_coded=getattr(image, "integer_coded", None), saturated=getattr(image, "saturated", None),
-        ),
+        "clipped": clipped,
     }
     masked_by = np.zeros((height, width), dtype=np.uint8)
     for index, name in enumerate(REASONS[:-1]):
