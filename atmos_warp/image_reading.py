@@ -325,6 +325,7 @@ def _develop(path: Path, rawpy) -> tuple[np.ndarray, np.ndarray, np.ndarray, flo
                 f"image file {path} comes from a camera LibRaw has no colour matrix for ({_camera_name(path)}): "
                 f"its colours cannot be converted to linear Rec.709; convert it to DNG with a colour profile"
             )
+        flip = int(raw.sizes.flip)  # before postprocess, whose user_flip=0 overwrites it
         developed = raw.postprocess(
             demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR,
             output_color=rawpy.ColorSpace.sRGB,
@@ -339,7 +340,7 @@ def _develop(path: Path, rawpy) -> tuple[np.ndarray, np.ndarray, np.ndarray, flo
         )
         samples = np.array(raw.raw_image_visible)  # a copy: the view dies with LibRaw's buffer
         black = np.asarray(raw.black_level_per_channel, dtype=np.float64)[np.array(raw.raw_colors_visible)]
-        return developed, samples, black, float(raw.white_level), int(raw.sizes.flip)
+        return developed, samples, black, float(raw.white_level), flip
 
 
 class _CapturedText:

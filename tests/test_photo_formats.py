@@ -83,7 +83,7 @@ def srational(values, denominator: int = 1_000_000) -> list[list[int]]:
 
 
 def write_dng(path, rgb: np.ndarray, *, colour_matrix: bool = True, black: int = 256, white: int = 16383,
-              make: str = "Acme", model: str = "Sky Camera") -> None:
+              make: str = "Acme", model: str = "Sky Camera", orientation: int = 1) -> None:
     """A 16-bit RGGB mosaic of linear `rgb` (1.0 = the white level) as a DNG whose camera colours are linear sRGB.
 
     With `colour_matrix` False the file has no ColorMatrix1: a camera whose colours nobody knows.
@@ -98,7 +98,7 @@ def write_dng(path, rgb: np.ndarray, *, colour_matrix: bool = True, black: int =
     tags = DNGTags()
     for tag, value in [
         (Tag.ImageWidth, width), (Tag.ImageLength, height), (Tag.TileWidth, width), (Tag.TileLength, height),
-        (Tag.Orientation, 1), (Tag.PhotometricInterpretation, PhotometricInterpretation.Color_Filter_Array),
+        (Tag.Orientation, orientation), (Tag.PhotometricInterpretation, PhotometricInterpretation.Color_Filter_Array),
         (Tag.SamplesPerPixel, 1), (Tag.BitsPerSample, 16), (Tag.CFARepeatPatternDim, [2, 2]),
         (Tag.CFAPattern, CFAPattern.RGGB), (Tag.BlackLevel, black), (Tag.WhiteLevel, white),
         (Tag.AsShotNeutral, srational([1, 1, 1])), (Tag.Make, make), (Tag.Model, model),
@@ -214,6 +214,24 @@ def test_the_exif_orientation_stands_the_pixels_up(tmp_path):
 def nothing_in(folder) -> bool:
     """No file was written there (the command may have made the output folder before it read the photo)."""
     return not folder.exists() or not any(folder.iterdir())
+
+
+@pytest.mark.parametrize("orientation", [6, 8, 3])
+def test_a_turned_raw_file_stands_up_with_its_saturation_mask(tmp_path, orientation):
+    stored = np.full((64, 128, 3), 0.3)
+    stored[2:6, 2:8] = 2.0  # a saturated patch in the stored top-left corner
+    write_dng(tmp_path / "turned.dng", stored, orientation=orientation)
+    image = read_image(tmp_path / "turned.dng")
+    assert image.orientation == orientation
+    expected = upright(stored, orientation)
+    assert image.rgb.shape == expected.shape and image.saturated.shape == expected.shape[:2]
+    demosaic_reach = np.zeros(stored.shape[:2], bool)
+    demosaic_reach[1:7, 1:9] = True  # the patch and the 8 neighbours of each of its pixels
+    np.testing.assert_array_equal(image.saturated, upright(demosaic_reach, orientation))
+    open_sky = np.ones(expected.shape[:2], bool)
+    open_sky[:12, :12] = open_sky[:12, -12:] = open_sky[-12:, :12] = open_sky[-12:, -12:] = False
+    assert not image.saturated[open_sky].any()
+    np.testing.assert_allclose(image.rgb[open_sky], expected[open_sky], rtol=1e-3)
 
 
 # ------------------------------------------------------------------------------ EXIF
