@@ -16,6 +16,9 @@ from fit.plausibility import PRIORS
 from fit.quantities import DEFAULT_FREE as FREE_QUANTITIES
 from fit.quantities import QUANTITIES
 
+#: A sun placed by angles or time and place this far from the one found in the image earns a note.
+SUN_FOUND_APART_NOTE_DEG = 2.0
+
 DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
 
 
@@ -85,6 +88,12 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
             + ", ".join(f"{reason} {count}" for reason, count in result.reasons.items() if count),
             file=sys.stderr,
         )
+        if result.sun_found_apart_deg is not None and result.sun_found_apart_deg > SUN_FOUND_APART_NOTE_DEG:
+            print(
+                f"[atmos-warp] {path}: note: the sun found in the image is {result.sun_found_apart_deg:.1f} deg from the one "
+                f"placed by {result.sun_source.replace('_', ' and ')}: check --heading/--yaw (and the clock), or give --sun-pixel",
+                file=sys.stderr,
+            )
         results.append((result, image, camera))
     return concatenate([r[0].samples for r in results]), results
 

@@ -104,6 +104,9 @@ class PhotoSamples:
     frame (compass azimuth if the camera's yaw is the true heading). `sample_pixels` (n, 2)
     int: the (col, row) at the centre of each sample's patch, for residual images.
     `sun_source`: 'sun_pixel', 'zenith_azimuth', 'time_place' or 'found'.
+    `sun_found_apart_deg`: when the sun was placed by angles or by time and place (EXIF's
+    included) and the image also shows one, the angle between the two (a wrong heading, yaw
+    or clock shows here); else None.
     """
 
     samples: SkySamples
@@ -115,6 +118,7 @@ class PhotoSamples:
     sample_pixels: np.ndarray
     masked_by: np.ndarray = field(default=None, repr=False)
     sun_source: str = ""
+    sun_found_apart_deg: float | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -371,6 +375,17 @@ def _place_the_sun(
             f"the visible sun (a reflection?): give sun_pixel, sun_zenith_deg/sun_azimuth_deg or time/lat/lon"
         )
     return _SunPlacement(zenith, azimuth, (col, row), source)
+
+
+def _apart_from_the_sun_found(rgb, camera, sun: _SunPlacement, clipped) -> float | None:
+    """The angle (deg) between a sun placed by angles or time and place and the sun found in the image, if one is."""
+    if sun.source not in ("zenith_azimuth", "time_place"):
+        return None
+    found = find_sun_in_image(rgb, camera, clipped=clipped)
+    if found is None:
+        return None
+    direction, _ = camera.pixel_to_direction(*found)
+    return float(angle_from_direction_deg(direction, direction_of_zenith_azimuth_deg(sun.zenith_deg, sun.azimuth_deg)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -837,6 +852,7 @@ def photo_to_samples(
         sample_pixels=patches.pixel[picks],
         masked_by=masked_by,
         sun_source=sun.source,
+        sun_found_apart_deg=_apart_from_the_sun_found(rgb, camera, sun, clipped),
     )
 
 

@@ -291,6 +291,7 @@ def test_exif_time_and_gps_of_a_jpeg_give_the_sun_found_in_the_image(tmp_path, i
     assert placed.sun_source == "time_place" and found.sun_source == "found"
     assert angle_between_deg(placed.sun_zenith_deg, placed.sun_azimuth_deg, found.sun_zenith_deg, found.sun_azimuth_deg) < 1.0
     assert angle_between_deg(placed.sun_zenith_deg, placed.sun_azimuth_deg, *ithaca_sun) < 0.01
+    assert placed.sun_found_apart_deg < 1.0 and found.sun_found_apart_deg is None
 
 
 def test_the_command_says_which_values_came_from_exif(tmp_path, ithaca_sun, capsys):
@@ -302,9 +303,16 @@ def test_the_command_says_which_values_came_from_exif(tmp_path, ithaca_sun, caps
     assert "from EXIF: time 2013-09-24T13:10:00-04:00 (DateTimeOriginal + OffsetTimeOriginal); lon -76.48" in err
     assert "lat" not in err.split("from EXIF:")[1].split("\n")[0]  # --lat was given: the option wins
     assert photos[0][0].sun_source == "time_place"
+    assert "note: the sun found" not in err
     args = build_parser().parse_args(["fit", "--photo", str(path), "--camera", "equirect", "--no-exif", "--samples-per-photo", "50"])
     _, photos = photo_samples(args)
     assert "from EXIF" not in capsys.readouterr().err and photos[0][0].sun_source == "found"
+    # A panorama whose first column is not north: the EXIF sun lands 40 degrees off the one in the image, and the command says so.
+    args = build_parser().parse_args(["fit", "--photo", str(path), "--camera", "equirect", "--heading", "40", "--samples-per-photo", "50"])
+    _, photos = photo_samples(args)
+    apart = angle_between_deg(*ithaca_sun, ithaca_sun[0], ithaca_sun[1] + 40.0)  # 27 degrees across the sky at zenith 43
+    assert photos[0][0].sun_found_apart_deg == pytest.approx(apart, abs=1.0)
+    assert f"note: the sun found in the image is {photos[0][0].sun_found_apart_deg:.1f} deg from the one placed by time and place" in capsys.readouterr().err
 
 
 def test_exif_is_not_used_for_the_sun_when_the_sun_is_given_or_the_time_is_missing(tmp_path, ithaca_sun):
