@@ -196,8 +196,8 @@ def _read_with_openimageio_quietly(path: Path) -> LoadedImage:
             header.get("tiff:PhotometricInterpretation") == 3 or header.get("tiff:ColorSpace") == "palette"
         ):
             raise InputFileError(
-                f"image file {path} is a palette (indexed-colour) TIFF: a photo's radiances need RGB or grey "
-                f"samples, not at most {2 ** int(header.get('oiio:BitsPerSample', 8))} palette colours; save it as RGB"
+                f"image file {path} is a palette (indexed-colour) TIFF: its at most "
+                f"{2 ** int(header.get('oiio:BitsPerSample', 8))} colours are not a photo's radiances; save it as RGB"
             )
         channels = _colour_channels(path, list(spec.channelnames))
         integer_coded = spec.format.basetype in (oiio.UINT8, oiio.UINT16)
