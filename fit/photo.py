@@ -9,7 +9,8 @@ model says which direction each pixel sees. `photo_to_samples` does four things:
    `sun_azimuth_deg`), a time and place (`time` + `lat` + `lon`, through NREL SPA), or, when
    none is given, found in the image (`find_sun_in_image`). Azimuths given as compass bearings
    are turned into the camera's world frame with `heading_deg`, the true compass heading of
-   the camera's forward direction, when the camera's own yaw is not it.
+   the camera's forward direction, when the camera's own yaw is not it. `options_from_exif`
+   fills the time, place, heading and field of view a user left out from the photo's EXIF.
 
 2. **Masks.** Each masked pixel is counted once, under the first rule (in this order) that
    removes it:
