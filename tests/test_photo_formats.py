@@ -366,6 +366,19 @@ def test_the_field_of_view_comes_from_the_focal_length_and_the_sensor(tmp_path):
     assert options_from_exif(exif, "lens.jpg", camera_model="pinhole", width=60, height=40, fov_deg=50.0).fov_deg == 50.0
 
 
+def test_the_command_takes_a_lens_cameras_field_of_view_from_exif(tmp_path, capsys):
+    camera = Camera("pinhole", 90, 60, fov_deg=math.degrees(2 * math.atan(18 / 24)), pitch_deg=30.0)
+    path = tmp_path / "lens.jpg"
+    Image.fromarray(srgb_codes(synthetic_sky(camera, sun_zenith=40.0, sun_azimuth=0.0) / 6.0, 8)).save(
+        path, quality=95, exif=exif_bytes(gps=False, lens=LENS_24MM))
+    base = ["fit", "--photo", str(path), "--camera", "pinhole", "--pitch", "30", "--sun-zenith", "40", "--sun-azimuth", "0"]
+    _, photos = photo_samples(build_parser().parse_args(base + ["--samples-per-photo", "50"]))
+    assert photos[0][2].fov_deg == pytest.approx(camera.fov_deg)
+    assert "from EXIF: fov 73.74 deg (FocalLength 24 mm on a sensor 36.00 mm across)" in capsys.readouterr().err
+    _, photos = photo_samples(build_parser().parse_args(base + ["--fov", "60", "--samples-per-photo", "50"]))
+    assert photos[0][2].fov_deg == 60.0 and "from EXIF" not in capsys.readouterr().err
+
+
 def test_files_without_exif_give_nothing(tmp_path, scene):
     write_exr(tmp_path / "sky.exr", scene)
     assert read_exif(tmp_path / "sky.exr") == PhotoExif()
