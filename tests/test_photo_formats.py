@@ -325,6 +325,23 @@ def test_exif_is_not_used_for_the_sun_when_the_sun_is_given_or_the_time_is_missi
     assert (no_time.time, no_time.lat, no_time.lon) == (None, None, None)  # a position without a time places no sun
 
 
+@pytest.mark.parametrize("reference, heading", [(b"T", 123.5), (b"M", None)])
+def test_a_true_gps_image_direction_is_a_lens_cameras_heading(tmp_path, reference, heading):
+    path = tmp_path / "pointed.jpg"
+    direction = {piexif.GPSIFD.GPSImgDirectionRef: reference, piexif.GPSIFD.GPSImgDirection: (1235, 10)}
+    exif = piexif.load(exif_bytes())
+    exif["GPS"].update(direction)
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(path, exif=piexif.dump(exif))
+    read = read_exif(path)
+    assert read.heading_deg == heading  # a magnetic bearing is not used: the declination is unknown
+    pinhole = options_from_exif(read, "p", camera_model="pinhole", width=8, height=8, fov_deg=50.0)
+    assert pinhole.heading_deg == heading
+    assert any(note.startswith("heading 123.5 deg (GPSImgDirection") for note in pinhole.from_exif) == (heading is not None)
+    # A panorama's heading is that of its first column, which GPSImgDirection does not give.
+    assert options_from_exif(read, "p", camera_model="equirect", width=8, height=8).heading_deg is None
+    assert options_from_exif(read, "p", camera_model="pinhole", width=8, height=8, fov_deg=50.0, heading_deg=10.0).heading_deg == 10.0
+
+
 def test_exif_without_a_time_zone_asks_for_the_time(tmp_path, ithaca_sun, capsys):
     path = tmp_path / "ithaca.jpg"
     ithaca_jpeg(path, ithaca_sun, offset=None)
