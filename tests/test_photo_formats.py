@@ -83,17 +83,20 @@ def srational(values, denominator: int = 1_000_000) -> list[list[int]]:
 
 
 def write_dng(path, rgb: np.ndarray, *, colour_matrix: bool = True, black: int = 256, white: int = 16383,
-              make: str = "Acme", model: str = "Sky Camera", orientation: int = 1) -> None:
-    """A 16-bit RGGB mosaic of linear `rgb` (1.0 = the white level) as a DNG whose camera colours are linear sRGB.
+              make: str = "Acme", model: str = "Sky Camera", orientation: int = 1,
+              camera_of_srgb: np.ndarray = np.eye(3)) -> None:
+    """A 16-bit RGGB mosaic of linear `rgb` (1.0 = the white level) as a DNG of a camera with primaries `camera_of_srgb`.
 
-    With `colour_matrix` False the file has no ColorMatrix1: a camera whose colours nobody knows.
+    The sensor records camera = `camera_of_srgb` @ linear sRGB, and the file's ColorMatrix1
+    (XYZ -> camera) says so; the identity makes the camera's own colours linear sRGB. With
+    `colour_matrix` False the file has no ColorMatrix1: a camera whose colours nobody knows.
     """
     from pidng.core import RAW2DNG, DNGTags, Tag
     from pidng.defs import CalibrationIlluminant, CFAPattern, DNGVersion, PhotometricInterpretation
 
     height, width, _ = rgb.shape
     colour_of_site = np.array([[0, 1], [1, 2]])[np.arange(height)[:, None] % 2, np.arange(width)[None, :] % 2]
-    values = np.take_along_axis(rgb, colour_of_site[..., None], axis=-1)[..., 0]
+    values = np.take_along_axis(rgb @ np.asarray(camera_of_srgb).T, colour_of_site[..., None], axis=-1)[..., 0]
     mosaic = np.clip(np.rint(black + values * (white - black)), 0, white).astype(np.uint16)
     tags = DNGTags()
     for tag, value in [
@@ -106,7 +109,7 @@ def write_dng(path, rgb: np.ndarray, *, colour_matrix: bool = True, black: int =
     ]:
         tags.set(tag, value)
     if colour_matrix:
-        tags.set(Tag.ColorMatrix1, srational(XYZ_TO_LINEAR_SRGB))
+        tags.set(Tag.ColorMatrix1, srational(np.asarray(camera_of_srgb) @ XYZ_TO_LINEAR_SRGB))
         tags.set(Tag.CalibrationIlluminant1, CalibrationIlluminant.D65)
     converter = RAW2DNG()
     converter.options(tags, path="", compress=False)
@@ -214,6 +217,19 @@ def test_the_exif_orientation_stands_the_pixels_up(tmp_path):
 def nothing_in(folder) -> bool:
     """No file was written there (the command may have made the output folder before it read the photo)."""
     return not folder.exists() or not any(folder.iterdir())
+
+
+def test_a_raw_camera_with_its_own_primaries_comes_out_in_linear_rec709(tmp_path):
+    """The camera's colour matrix, not the sensor's own colours: a sensor that mixes sRGB's primaries is unmixed."""
+    camera_of_srgb = np.array([[0.6, 0.3, 0.1], [0.15, 0.7, 0.15], [0.05, 0.25, 0.9]])
+    rows, cols = np.mgrid[0:64, 0:128]
+    rgb = np.stack([0.1 + 0.002 * cols, 0.3 + 0.003 * rows, 0.5 + 0.001 * (rows + cols)], axis=-1)
+    write_dng(tmp_path / "mixing.dng", rgb, camera_of_srgb=camera_of_srgb)
+    image = read_image(tmp_path / "mixing.dng")
+    inner = (slice(2, -2), slice(2, -2))  # LibRaw's border interpolation aside
+    np.testing.assert_allclose(image.rgb[inner], rgb[inner], rtol=2e-3)
+    # Read as if the sensor were sRGB, the colours would be off by up to 20 %.
+    assert np.abs(rgb @ camera_of_srgb.T / rgb - 1).max() > 0.2
 
 
 @pytest.mark.parametrize("orientation", [6, 8, 3])
