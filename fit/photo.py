@@ -1,14 +1,16 @@
 """Turning a photograph of the sky into sky samples for a fit.
 
-The photograph is assumed to be linear sRGB (an HDR EXR, or an 8-bit PNG/JPEG that
-`atmos_warp.image_io.read_image` has decoded to linear), with an unknown exposure; the camera
+The photograph is assumed to be linear sRGB (an HDR EXR or HDR, a float TIFF, an 8/16-bit
+PNG/JPEG/TIFF or a camera RAW file that `atmos_warp.image_reading.read_image` has decoded to
+linear), with an unknown exposure; the camera
 model says which direction each pixel sees. `photo_to_samples` does four things:
 
 1. **The sun.** From exactly one of: a pixel (`sun_pixel`), angles (`sun_zenith_deg` +
    `sun_azimuth_deg`), a time and place (`time` + `lat` + `lon`, through NREL SPA), or, when
    none is given, found in the image (`find_sun_in_image`). Azimuths given as compass bearings
    are turned into the camera's world frame with `heading_deg`, the true compass heading of
-   the camera's forward direction, when the camera's own yaw is not it.
+   the camera's forward direction, when the camera's own yaw is not it. `options_from_exif`
+   fills the time, place, heading and field of view a user left out from the photo's EXIF.
 
 2. **Masks.** Each masked pixel is counted once, under the first rule (in this order) that
    removes it:
@@ -20,8 +22,9 @@ model says which direction each pixel sees. `photo_to_samples` does four things:
      horizon 90 + acos(R / (R + h)) at altitude h);
    * `sun_disc`: within the sun's radius plus `sun_mask_deg` (default 3 deg) of the sun,
      where lens flare and the unresolved disc dominate;
-   * `clipped`: a channel at the sensor's ceiling (8-bit: within 2 % of the image's maximum;
-     EXR: a clamp plateau, or `clip_value`), or at or below zero (clipped at black);
+   * `clipped`: a channel at the sensor's ceiling (8/16-bit: within 2 % of the image's maximum;
+     RAW: a saturated sensor sample; EXR/HDR: a clamp plateau; or `clip_value`), or at or
+     below zero (clipped at black);
    * `non_sky`: buildings, trees, people, lamp posts, the sea (the heuristic below).
 
 3. **The sky heuristic.** A clear sky is smooth and bright and it is connected to the zenith:
@@ -63,6 +66,7 @@ import numpy as np
 from scipy import ndimage
 
 from atmos_warp.errors import InputFileError, OptionError
+from atmos_warp.image_reading import INTEGER_FORMATS
 
 from .samples import RGB_CHANNELS, SkySamples, wrap_azimuth_deg
 from atmos_warp.sun_position import sun_zenith_azimuth_deg
@@ -101,6 +105,9 @@ class PhotoSamples:
     frame (compass azimuth if the camera's yaw is the true heading). `sample_pixels` (n, 2)
     int: the (col, row) at the centre of each sample's patch, for residual images.
     `sun_source`: 'sun_pixel', 'zenith_azimuth', 'time_place' or 'found'.
+    `sun_found_apart_deg`: when the sun was placed by angles or by time and place (EXIF's
+    included) and the image also shows one, the angle between the two (a wrong heading, yaw
+    or clock shows here); else None.
     """
 
     samples: SkySamples
@@ -112,6 +119,7 @@ class PhotoSamples:
     sample_pixels: np.ndarray
     masked_by: np.ndarray = field(default=None, repr=False)
     sun_source: str = ""
+    sun_found_apart_deg: float | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -213,6 +221,7 @@ def find_sun_in_image(
     min_contrast: float = 20.0,
     min_contrast_clipped: float = 3.0,
     max_radius_deg: float = MAX_SUN_BLOB_RADIUS_DEG,
+    clipped: np.ndarray | None = None,
 ) -> tuple[float, float] | None:
     """The sun's continuous (col, row): the intensity-weighted centroid of the brightest compact blob, or None.
 
@@ -223,8 +232,10 @@ def find_sun_in_image(
     in a fisheye) and mapped back to a pixel. None if nothing stands out: a peak less than
     `min_contrast` times the median luminance of the sky (the pixels above the horizon), or,
     when the peak is a clipped plateau (at least 4 pixels at exactly the peak: an 8-bit sun
-    cannot be brighter than white), less than `min_contrast_clipped` times it; or if no
-    blob among the brightest is compact (a saturated wall, cloud or glow).
+    cannot be brighter than white; or at least 4 of the `clipped` pixels (H, W), when given,
+    above half the peak: a JPEG's or a RAW file's clipped sun is not one value, as the DCT or
+    the demosaic mixes its edge), less than `min_contrast_clipped` times it; or if no blob
+    among the brightest is compact (a saturated wall, cloud or glow).
     """
     rgb = np.asarray(rgb)
     _check_image_matches_camera(rgb, camera, "the image")
@@ -239,6 +250,8 @@ def find_sun_in_image(
     reference = float(np.median(reference_pixels))
     peak = float(luminance[usable].max())
     clipped_peak = np.count_nonzero(usable & (luminance == peak)) >= 4
+    if clipped is not None:
+        clipped_peak |= np.count_nonzero(usable & np.asarray(clipped, bool) & (luminance >= 0.5 * peak)) >= 4
     if not peak > 0 or peak < (min_contrast_clipped if clipped_peak else min_contrast) * reference:
         return None
     for fraction in (0.5, 0.8, 0.95):
@@ -299,7 +312,7 @@ def _sun_on_the_image(camera, zenith_deg: float, azimuth_deg: float) -> tuple[fl
 
 def _place_the_sun(
     rgb, camera, *, sun_pixel, sun_zenith_deg, sun_azimuth_deg, time, lat, lon, heading_deg,
-    altitude_m, horizon_deg,
+    altitude_m, horizon_deg, clipped=None,
 ) -> _SunPlacement:
     """The sun from exactly one option (or found in the image), refusing a 'visible' sun below the horizon."""
     given = {
@@ -346,7 +359,7 @@ def _place_the_sun(
             )
         source, what = "sun_pixel", f"the given sun_pixel ({col:g}, {row:g})"
     else:
-        found = find_sun_in_image(rgb, camera)
+        found = find_sun_in_image(rgb, camera, clipped=clipped)
         if found is None:
             raise OptionError(
                 "no sun option given and no sun found in the image: give sun_pixel, "
@@ -365,30 +378,128 @@ def _place_the_sun(
     return _SunPlacement(zenith, azimuth, (col, row), source)
 
 
+def _apart_from_the_sun_found(rgb, camera, sun: _SunPlacement, clipped) -> float | None:
+    """The angle (deg) between a sun placed by angles or time and place and the sun found in the image, if one is."""
+    if sun.source not in ("zenith_azimuth", "time_place"):
+        return None
+    found = find_sun_in_image(rgb, camera, clipped=clipped)
+    if found is None:
+        return None
+    direction, _ = camera.pixel_to_direction(*found)
+    return float(angle_from_direction_deg(direction, direction_of_zenith_azimuth_deg(sun.zenith_deg, sun.azimuth_deg)))
+
+
+# ----------------------------------------------------------------------------------------------
+# What EXIF fills in
+
+
+@dataclass
+class PhotoOptions:
+    """A photo's time, place, heading and field of view after EXIF filled those not given; `from_exif` says which.
+
+    Each entry of `from_exif` reads 'time 2013-09-24T13:10:00-04:00 (DateTimeOriginal +
+    OffsetTimeOriginal)', so that a command can print where every value came from.
+    """
+
+    time: str | None
+    lat: float | None
+    lon: float | None
+    heading_deg: float | None
+    fov_deg: float | None
+    from_exif: list[str] = field(default_factory=list)
+
+
+def options_from_exif(
+    exif, photo_name: str, *, camera_model: str, width: int, height: int, orientation: int = 1,
+    time=None, lat=None, lon=None, heading_deg=None, fov_deg=None, sun_given: bool = False,
+) -> PhotoOptions:
+    """Fill the options the user left out (None) from a photo's EXIF (`atmos_warp.exif.PhotoExif`).
+
+    * The field of view, for a lens camera, from the focal length (`atmos_warp.exif.field_of_view_deg`).
+    * The sun's time and place, only when the sun is not given otherwise (`sun_given`: a sun
+      pixel or angles) and only as a whole: time, latitude and longitude must all be known,
+      from the options or EXIF, or EXIF fills none of them (a GPS position without a capture
+      time is no sun). The compass heading (GPSImgDirection, true north) comes with them,
+      for a lens camera: a panorama's heading is the yaw of its first column, which EXIF
+      does not record.
+    * A capture time without a time zone (no OffsetTimeOriginal, no GPS time) is refused
+      when it would place the sun: an hour off is up to 15 degrees of sun, and no zone is
+      assumed. InputFileError naming the photo, which asks for the time with its offset.
+    """
+    from atmos_warp.exif import field_of_view_deg
+
+    filled = PhotoOptions(time=time, lat=lat, lon=lon, heading_deg=heading_deg, fov_deg=fov_deg)
+    notes = filled.from_exif
+    if fov_deg is None:
+        found = field_of_view_deg(exif, camera_model, width, height, orientation)
+        if found is not None:
+            filled.fov_deg = found[0]
+            notes.append(f"fov {found[0]:.2f} deg ({found[1]})")
+    if sun_given:
+        return filled
+    place_lat = lat if lat is not None else exif.lat_deg
+    place_lon = lon if lon is not None else exif.lon_deg
+    if place_lat is None or place_lon is None:
+        return filled
+    moment = None
+    if time is None:
+        moment = exif.capture_time()
+        if moment is None and exif.time_zone_unknown:
+            raise InputFileError(
+                f"photo {photo_name}: its EXIF capture time {exif.local_time} has no time zone (no OffsetTimeOriginal, "
+                f"no GPS time stamp), so the sun placed from it could be off by 15 degrees an hour: give the time "
+                f"with its UTC offset (--time {exif.local_time}+HH:MM), or the sun otherwise (--sun-pixel, --no-exif)"
+            )
+        if moment is None:
+            return filled  # EXIF's GPS position alone does not place the sun
+        filled.time = moment[0]
+        notes.append(f"time {moment[0]} ({moment[1]})")
+    if lat is None:
+        filled.lat = place_lat
+        notes.append(f"lat {place_lat:.6f} (GPSLatitude)")
+    if lon is None:
+        filled.lon = place_lon
+        notes.append(f"lon {place_lon:.6f} (GPSLongitude)")
+    if heading_deg is None and exif.heading_deg is not None and camera_model != "equirect":
+        filled.heading_deg = exif.heading_deg
+        notes.append(f"heading {exif.heading_deg:.1f} deg (GPSImgDirection, true north)")
+    return filled
+
+
 # ----------------------------------------------------------------------------------------------
 # Masks
 
 
-def clipped_pixels(rgb: np.ndarray, source_format: str, clip_value: float | None = None) -> np.ndarray:
+def clipped_pixels(
+    rgb: np.ndarray, source_format: str, clip_value: float | None = None, *,
+    integer_coded: bool | None = None, saturated: np.ndarray | None = None,
+) -> np.ndarray:
     """Pixels with a channel at the sensor's ceiling, or at or below zero: their values are not radiances.
 
-    The ceiling is `clip_value` if given. For an 8-bit photo (png, jpeg) it is the image's
-    maximum, and a channel within 2 % of it (about two codes at the top of the sRGB curve)
-    counts as clipped. For an EXR, a channel is clamped only if its maximum forms a plateau:
-    at least 16 pixels exactly at the maximum and more than in the 1 % below it (a smooth
-    bright sky or an unclipped sun has a peak, not a plateau); those pixels within 0.1 % of
-    the maximum are clipped.
+    `saturated` (H, W), when the file knows it (a camera RAW file: a sensor sample at its white
+    level), is clipped as it stands. The ceiling is `clip_value` if given. For an
+    integer-coded photo (8 or 16 bits: PNG, JPEG, TIFF; `integer_coded`, by default true for
+    png and jpeg) it is the image's maximum, and a channel within 2 % of it (about two codes
+    at the top of the 8-bit sRGB curve) counts as clipped. For a float file (EXR, HDR, float
+    TIFF), a channel is clamped only if its maximum forms a plateau: at least 16 pixels
+    exactly at the maximum and more than in the 1 % below it (a smooth bright sky or an
+    unclipped sun has a peak, not a plateau); those pixels within 0.1 % of the maximum are
+    clipped.
     """
     rgb = np.asarray(rgb, dtype=np.float64)
+    if integer_coded is None:
+        integer_coded = source_format in INTEGER_FORMATS
     with np.errstate(invalid="ignore"):
         finite = np.isfinite(rgb)
         clipped = np.any(finite & (rgb <= 0.0), axis=-1)
+        if saturated is not None:
+            clipped |= np.asarray(saturated, dtype=bool)
         if clip_value is not None:
             level = _finite_number("clip_value", clip_value, 0.0)
             return clipped | np.any(finite & (rgb >= 0.999 * level), axis=-1)
         if not finite.any():
             return clipped
-        if source_format in ("png", "jpeg"):
+        if integer_coded:
             level = float(rgb[finite].max())
             if level > 0:
                 clipped |= np.any(finite & (rgb >= 0.98 * level), axis=-1)
@@ -416,7 +527,7 @@ def _user_mask_keep(user_mask, height: int, width: int) -> np.ndarray:
     """
     source = "user mask"
     if isinstance(user_mask, (str, os.PathLike)):
-        from atmos_warp.image_io import read_image
+        from atmos_warp.image_reading import read_image
 
         source = f"user mask {user_mask}"
         mask = read_image(user_mask).rgb.mean(axis=-1) > 0.5
@@ -646,7 +757,7 @@ def photo_to_samples(
 ) -> PhotoSamples:
     """Find the sun, mask everything that is not clear sky, and draw `n_samples` RGB sky samples (module text).
 
-    `image` is a `atmos_warp.image_io.LoadedImage` (or an (H, W, 3) linear array, taken as HDR);
+    `image` is a `atmos_warp.image_reading.LoadedImage` (or an (H, W, 3) linear array, taken as HDR);
     `camera` a `atmos_warp.cameras.Camera` of the photo's size. The sun comes from exactly one of
     `sun_pixel` (continuous (col, row), pixel centres at +0.5), `sun_zenith_deg` +
     `sun_azimuth_deg` (compass, world frame), `time` (ISO 8601 with offset) + `lat` + `lon`,
@@ -664,9 +775,14 @@ def photo_to_samples(
     altitude = _finite_number("altitude_m", altitude_m)
     margin = _finite_number("sun_mask_deg", sun_mask_deg, 0.0, 180.0)
     horizon = horizon_zenith_deg(altitude, bottom_radius_m)
+    clipped = clipped_pixels(
+        rgb, getattr(image, "source_format", "exr"), clip_value,
+        integer_coded=getattr(image, "integer_coded", None), saturated=getattr(image, "saturated", None),
+    )
     sun = _place_the_sun(
         rgb, camera, sun_pixel=sun_pixel, sun_zenith_deg=sun_zenith_deg, sun_azimuth_deg=sun_azimuth_deg,
         time=time, lat=lat, lon=lon, heading_deg=heading_deg, altitude_m=altitude, horizon_deg=horizon,
+        clipped=clipped,
     )
 
     directions, valid = camera.pixel_directions()
@@ -679,7 +795,7 @@ def photo_to_samples(
         "user_mask": ~_user_mask_keep(user_mask, height, width) if user_mask is not None else np.zeros_like(valid),
         "below_horizon": zenith > horizon,
         "sun_disc": angle_from_direction_deg(directions, sun_direction) <= SUN_ANGULAR_RADIUS_DEG + margin,
-        "clipped": clipped_pixels(rgb, getattr(image, "source_format", "exr"), clip_value),
+        "clipped": clipped,
     }
     masked_by = np.zeros((height, width), dtype=np.uint8)
     for index, name in enumerate(REASONS[:-1]):
@@ -737,6 +853,7 @@ def photo_to_samples(
         sample_pixels=patches.pixel[picks],
         masked_by=masked_by,
         sun_source=sun.source,
+        sun_found_apart_deg=_apart_from_the_sun_found(rgb, camera, sun, clipped),
     )
 
 
