@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atmos_warp.cameras import PANORAMA_FRAMES
 from atmos_warp.errors import OptionError
 
 #: Where each named view puts the camera (altitude or distance from the planet centre), where it
@@ -72,8 +73,9 @@ def command_render(args: argparse.Namespace) -> None:
     from atmos_warp.atomic_io import ensure_writable_folder
     from .options import load_parameters, tables_for
 
-    from atmos_warp.cameras import Camera
-    from render.image import render_image, write_render
+    from atmos_warp.image_io import HALF_MAX
+    from atmos_warp.cameras import Camera, panorama_frame
+    from render.image import render_image, sun_light_path, write_render
 
     if args.output.suffix.lower() != ".exr":
         raise OptionError(f"-o {args.output}: the output is an OpenEXR file and must end in .exr (a PNG is written beside it)")
@@ -82,7 +84,15 @@ def command_render(args: argparse.Namespace) -> None:
     sun_zenith_deg, sun_azimuth_deg = sun_from_options(args, view.sun_zenith_deg)
     camera_model = {"fisheye": "fisheye-equidistant"}.get(args.camera, args.camera) or view.camera
     fov = args.fov if args.fov is not None else (view.fov_deg if camera_model != "equirect" else None)
-    yaw = args.yaw if args.yaw is not None else sun_azimuth_deg + view.yaw_from_sun_deg
+    frame = None if args.frame is None else panorama_frame(args.frame)
+    if camera_model == "equirect" and args.yaw is None and args.pitch is None and args.roll == 0.0:
+        frame = frame or panorama_frame("compass")  # a levelled panorama in a client's frame
+    elif frame is not None:
+        raise OptionError(
+            f"--frame {args.frame} lays out a levelled panorama: it needs --camera equirect (or --view panorama) "
+            "and no --yaw, --pitch or --roll"
+        )
+    yaw = frame.yaw_deg if frame else (args.yaw if args.yaw is not None else sun_azimuth_deg + view.yaw_from_sun_deg)
     pitch = args.pitch if args.pitch is not None else (0.0 if camera_model == "equirect" else view.pitch_deg)
     camera = Camera(camera_model, width, height, fov_deg=fov, yaw_deg=yaw % 360.0, pitch_deg=pitch, roll_deg=args.roll)
     parameters = load_parameters(args)
@@ -105,9 +115,14 @@ def command_render(args: argparse.Namespace) -> None:
         camera_altitude_m=altitude,
         camera_position_m=position,
         ground=args.ground or view.ground,
+        include_sun_disc=args.sun == "disc",
     )
-    png, exposure = write_render(args.output, result, args.exposure)
-    print(f"rendered {args.output} and {png} (exposure {exposure:.4g})", file=sys.stderr)
+    png, exposure = write_render(args.output, result, args.exposure, pixel_type=args.pixel_type, frame=frame, sun_light=args.sun == "separate")
+    written = f"{args.output} and {png}" + (f" and {sun_light_path(args.output)}" if args.sun == "separate" else "")
+    print(f"rendered {written} (exposure {exposure:.4g}{', frame ' + frame.name if frame else ''})", file=sys.stderr)
+    if args.pixel_type == "half" and args.sun == "disc" and float(result.rgb.max()) > HALF_MAX:
+        print(f"note: the sun's pixels are clamped at the half-float maximum {HALF_MAX:g} (stated in the header); "
+              "--sun separate keeps its energy", file=sys.stderr)
 
 
 def preview_tables(tables) -> dict[str, np.ndarray]:
@@ -187,6 +202,19 @@ def add_subcommands(commands) -> None:
     p.add_argument("--size", help="image size WIDTHxHEIGHT (default 960x540, panoramas 1024x512)")
     p.add_argument("--exposure", type=float, help="exposure of the PNG preview (default: automatic, stated in the header)")
     p.add_argument("--single-scattering", action="store_true", help="single scattering only (tables with 1 order)")
+    p.add_argument(
+        "--frame",
+        help="a panorama laid out for a program, so the sun lands where --sun-azimuth says: "
+        f"{', '.join(PANORAMA_FRAMES)} (default compass: north at the left edge, south in the middle; docs/conventions.md)",
+    )
+    p.add_argument(
+        "--sun",
+        choices=("disc", "separate", "none"),
+        default="disc",
+        help="disc (default): the sun in the image, its energy exact at any size; separate: the sky without it, "
+        "plus the sun as a directional light in the header and in OUTPUT.sun.json; none",
+    )
+    p.add_argument("--pixel-type", choices=("float", "half"), default="float", help="EXR pixels (half: values clamped at 65504, stated in the header)")
     p.add_argument("-o", "--output", type=Path, required=True, help="output .exr (PNG beside it)")
     p.set_defaults(handler=command_render)
 

@@ -354,3 +354,88 @@ class Camera:
             theta = np.minimum(rho, width / 2.0) / f  # the edge's Jacobian for pixels just outside
             jacobian = np.divide(np.sin(theta), f**2 * theta, out=np.full_like(theta, 1.0 / f**2), where=theta > 0)
         return jacobian * share_inside_circle
+
+
+# --------------------------------------------------------------------- panoramas for other programs
+@dataclass(frozen=True)
+class PanoramaFrame:
+    """How a client program lays out a lat-long environment map, and the axes of its world.
+
+    Every client maps a direction to the map the same way up to a turn about the vertical: the
+    rows run from the zenith (top) to the nadir, and the column grows with the azimuth in one
+    sense or the other. The clients below all turn it the compass's way (clockwise seen from
+    above when their up axis points at the viewer's zenith), so one number places a map: the
+    compass azimuth at the left edge of column 0, which is the yaw of our `equirect` camera
+    (column c -> azimuth yaw + (c + 0.5)/W x 360 deg). `enu_to_client` takes an ENU vector to
+    the client's world axes (for the sun's direction); `to_world` is the transform the client's
+    scene must give the map ("" where none is needed). Each frame is checked against the
+    client itself where it can run here (tests/test_clients.py: Mitsuba 3, Blender's bpy).
+    """
+
+    name: str
+    client: str
+    yaw_deg: float
+    enu_to_client: tuple[tuple[float, float, float], ...]
+    axes: str
+    to_world: str = ""
+
+    def client_direction(self, enu_direction) -> np.ndarray:
+        """A direction (..., 3) of the ENU frame in the client's world axes."""
+        return np.asarray(enu_direction, dtype=np.float64) @ np.asarray(self.enu_to_client, dtype=np.float64).T
+
+    def camera(self, width: int, height: int) -> "Camera":
+        """The levelled `equirect` camera that writes a map in this frame."""
+        return Camera("equirect", width, height, yaw_deg=self.yaw_deg)
+
+
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+#: The frames `atmos-warp render --frame` knows (docs/conventions.md, "Panoramas for other programs").
+#: Derivations, u = (column + 0.5) / W, az the compass azimuth:
+#: * compass: u = az / 360, north at the left edge, south in the middle (our equirect with yaw 0).
+#: * blender: Cycles' equirectangular lookup, u = 0.5 - atan2(y, x) / 2 pi (x = east, y = north as
+#:   Blender's Sky Texture), is u = 0.25 + az / 360, so yaw = -90.
+#: * mitsuba-y-up: Mitsuba 3's envmap, u = atan2(x, -z) / 2 pi in its local frame with +y the pole;
+#:   with x = east, y = up, z = south it is u = az / 360, yaw 0.
+#: * mitsuba-z-up: the same map in a scene with z up, given the envmap to_world rotate(x, 90 deg),
+#:   which takes the local (x, y, z) to (x, -z, y): x = east, y = north, z = up.
+#: * unreal: Unreal's lat-long import (TextureCompressorModule, DirectionToLongLat) reads
+#:   u = (1 + atan2(X, -Y) / pi) / 2 in its world (left-handed, Z up); with X = north, Y = east
+#:   it is u = 0.75 + az / 360, yaw 90. Unreal does not run here: this one is not client-tested.
+PANORAMA_FRAMES = {
+    frame.name: frame
+    for frame in (
+        PanoramaFrame("compass", "any lat-long viewer", 0.0, _IDENTITY, "x east, y north, z up (ENU)"),
+        PanoramaFrame("blender", "Blender (World > Environment Texture, no Mapping node)", 270.0, _IDENTITY, "x east, y north, z up"),
+        PanoramaFrame(
+            "mitsuba-y-up",
+            "Mitsuba 3 (envmap, y up)",
+            0.0,
+            ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0)),
+            "x east, y up, z south",
+        ),
+        PanoramaFrame(
+            "mitsuba-z-up",
+            "Mitsuba 3 (envmap, z up)",
+            0.0,
+            _IDENTITY,
+            "x east, y north, z up",
+            to_world="envmap to_world = rotate(axis=[1, 0, 0], angle=90): matrix [[1, 0, 0], [0, 0, -1], [0, 1, 0]]",
+        ),
+        PanoramaFrame(
+            "unreal",
+            "Unreal Engine (HDRI Backdrop / Sky Light cubemap from a lat-long EXR)",
+            90.0,
+            ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+            "X north, Y east, Z up (Unreal's left-handed world)",
+        ),
+    )
+}
+
+
+def panorama_frame(name: str) -> PanoramaFrame:
+    """The PanoramaFrame called `name`, or an OptionError listing the valid names."""
+    try:
+        return PANORAMA_FRAMES[name]
+    except KeyError:
+        raise OptionError(f"--frame {name!r} is not known: valid frames are {', '.join(PANORAMA_FRAMES)}") from None

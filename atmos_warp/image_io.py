@@ -51,6 +51,16 @@ METADATA_PREFIX = "atmos_warp_"
 #: The EXR attribute that records the exposure of the PNG preview written beside an EXR.
 PREVIEW_EXPOSURE_KEY = METADATA_PREFIX + "preview_exposure"
 
+#: EXR pixel types we write: 32-bit float, or 16-bit half (Blender's "Half", Nuke's default).
+PIXEL_TYPES = ("float", "half")
+
+#: The largest finite half float; a half EXR holds no value above it (write_exr clamps there).
+HALF_MAX = float(np.finfo(np.float16).max)
+
+#: The standard EXR `chromaticities` of linear sRGB / Rec.709: red, green, blue and white (D65)
+#: as CIE 1931 (x, y), IEC 61966-2-1.
+REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
+
 #: File extensions we read, and the format each one names.
 FORMAT_OF_EXTENSION = {".exr": "exr", ".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg"}
 
@@ -426,16 +436,36 @@ def metadata_from_header(header: dict) -> dict[str, str]:
     }
 
 
-def write_exr(path: str | os.PathLike, rgb, metadata: dict[str, str | float | int] | None = None) -> Path:
-    """Write linear RGB as a float32 (FLOAT) OpenEXR file, lossless ZIP compression, atomically.
+def write_exr(
+    path: str | os.PathLike,
+    rgb,
+    metadata: dict[str, str | float | int] | None = None,
+    *,
+    pixel_type: str = "float",
+    white_luminance_cd_m2: float | None = None,
+    latlong_envmap: bool = False,
+) -> Path:
+    """Write linear RGB as an OpenEXR file, FLOAT or HALF, lossless ZIP compression, atomically.
 
     Channels R, G, B, full resolution, scanline image. NaN and infinity are refused (they are
     a bug upstream, and most viewers show them as garbage); so are values that overflow
     float32. `metadata` becomes `atmos_warp_<key>` string attributes (see the module notes).
-    Returns the path written.
+
+    `pixel_type` "half" stores 16-bit floats, whose largest finite value is HALF_MAX = 65504:
+    a larger value (the sun's disc, ~1e6 W m^-2 sr^-1) would become an infinity, which
+    Blender's Cycles, for one, silently drops. Such values are clamped to HALF_MAX and the
+    header says so: `atmos_warp_half_float_clamp` (the clamp) and
+    `atmos_warp_half_float_clamped_pixels` (how many pixels were clamped, 0 when none).
+
+    `white_luminance_cd_m2` given, the file is tagged with the standard attributes of an
+    absolute linear sRGB image: `chromaticities` (Rec.709 primaries, D65 white) and
+    `whiteLuminance`, the luminance in cd m^-2 of RGB (1, 1, 1). `latlong_envmap` adds the
+    standard `envmap` attribute ENVMAP_LATLONG (a lat-long panorama). Returns the path written.
     """
     path = Path(path).expanduser()
     image = _as_rgb_image(rgb, f"EXR {path}")
+    if pixel_type not in PIXEL_TYPES:
+        raise OptionError(f"EXR pixel type {pixel_type!r} is not known: valid types are {', '.join(PIXEL_TYPES)}")
     with np.errstate(over="ignore", invalid="ignore"):
         pixels = image.astype(np.float32)
     nonfinite = ~np.isfinite(pixels)
@@ -446,7 +476,18 @@ def write_exr(path: str | os.PathLike, rgb, metadata: dict[str, str | float | in
             f"EXR {path} not written: {count} pixels are NaN, infinite or beyond float32 "
             f"(first at row {row}, column {column}: {image[row, column].tolist()})"
         )
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **_metadata_attributes(metadata)}
+    attributes = dict(metadata or {})
+    if pixel_type == "half":
+        beyond = np.abs(pixels) > HALF_MAX
+        attributes["half_float_clamp"] = HALF_MAX
+        attributes["half_float_clamped_pixels"] = int(np.count_nonzero(beyond.any(axis=-1)))
+        pixels = np.clip(pixels, -HALF_MAX, HALF_MAX).astype(np.float16)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **_metadata_attributes(attributes)}
+    if white_luminance_cd_m2 is not None:
+        header["chromaticities"] = REC709_CHROMATICITIES
+        header["whiteLuminance"] = float(white_luminance_cd_m2)
+    if latlong_envmap:
+        header["envmap"] = OpenEXR.ENVMAP_LATLONG
     # The binding reads each array's buffer as if it were C-contiguous, so a strided view
     # (pixels[..., 0]) would be written scrambled: give it contiguous copies.
     channels = {name: np.ascontiguousarray(pixels[..., index]) for index, name in enumerate("RGB")}
@@ -534,19 +575,21 @@ def write_hdr_and_preview(
     rgb,
     metadata: dict[str, str | float | int] | None = None,
     exposure: float | None = None,
+    **exr_options,
 ) -> tuple[Path, float]:
     """Write the EXR and a tone-mapped PNG beside it (same stem, .png); return (PNG path, exposure).
 
     The exposure is `auto_exposure(rgb)` unless given, and is recorded in the EXR header as
     `atmos_warp_preview_exposure`, so the preview can be reproduced from the EXR alone. The
-    EXR is written first; each file is atomic on its own.
+    EXR is written first; each file is atomic on its own. `exr_options` go to `write_exr`
+    (pixel_type, white_luminance_cd_m2, latlong_envmap).
     """
     exr_path = Path(exr_path).expanduser()
     if exr_path.suffix.lower() != ".exr":
         raise OptionError(f"HDR output {exr_path} must have the extension .exr (the preview is written beside it as .png)")
     image = _as_rgb_image(rgb, f"EXR {exr_path}")
     exposure = auto_exposure(image) if exposure is None else _checked_exposure(exposure)
-    write_exr(exr_path, image, {**(metadata or {}), PREVIEW_EXPOSURE_KEY: exposure})
+    write_exr(exr_path, image, {**(metadata or {}), PREVIEW_EXPOSURE_KEY: exposure}, **exr_options)
     preview_path = exr_path.with_suffix(".png")
     write_png(preview_path, tonemap_to_srgb8(image, exposure))
     return preview_path, exposure

@@ -23,8 +23,9 @@ What a pixel shows (Bruneton's demo.glsl, without the sphere and its shadow):
 * A ray that misses the atmosphere (camera in space): black, plus the sun's disc at full
   solar radiance if the pixel looks at it.
 * A ray that does not hit the ground: the sky radiance L = S(r, mu, mu_s, nu) P_R(nu) +
-  S_M(r, mu, mu_s, nu) P_M(nu) (`sky.sky_radiance`), plus the sun's disc, of radiance
-  E_sun / (pi alpha^2), times the transmittance T(r, mu) to the top along the view.
+  S_M(r, mu, mu_s, nu) P_M(nu) (`sky.sky_radiance`). The sun's disc is not drawn here: the
+  kernel gives the sun's irradiance E_sun T along a ray of weight 1 (`sun_radiance`), and
+  render/image.py spreads it over the disc's pixels, or writes it apart for a directional light.
 * A ray that hits the ground at p: the light the ground sends back, L_p, seen through the
   transmittance T(x, p) of the path, plus the light scattered into the path in front of the
   ground (the aerial perspective): L = L_p T(x, p) + S(x -> p).
@@ -64,7 +65,6 @@ class Scene:
     bottom_radius: wp.float64
     top_radius: wp.float64
     ground_model: int  # GROUND_ALBEDO_MODEL or GROUND_WATER_MODEL
-    include_sun_disc: int
     water_roughness: real  # rms slope of the sea's facets (Beckmann m)
 
 
@@ -274,19 +274,26 @@ def water_radiance(
 
 # ----------------------------------------------------------------------------- one pixel
 @wp.func
-def solar_disc_radiance(
-    atmosphere: Atmosphere, spectral: wp.array(dtype=vec3r), ray: ViewRay, disc_radius: wp.float64
+def sun_radiance(
+    atmosphere: Atmosphere,
+    spectral: wp.array(dtype=vec3r),
+    transmittance: wp.array2d(dtype=vec3r),
+    ray: ViewRay,
+    sun_weight: wp.float64,
 ) -> vec3r:
-    """E_sun / (pi alpha^2) where the view lies within alpha of the sun, else 0 (outside the atmosphere).
+    """The sun seen along `ray` with the weight w (sr^-1): E_sun w T(r, mu).
 
-    Bruneton's GPU demo: the solar radiance of a uniform disc of angular radius alpha, whose
-    solid angle is ~pi alpha^2. `disc_radius` is the sun's angular radius, or more where the
-    caller widens a sun smaller than a pixel (the same irradiance over a larger disc).
+    With w = 1 sr^-1 along the sun's centre this is the sun's irradiance at the camera,
+    E_sun T(camera -> sun); render/image.py spreads it over the pixels of the disc (each pixel
+    gets its share of the disc per steradian, `sun_weight_per_pixel`). A view that hits the
+    ground sees no sun (the planet hides it), one that misses the atmosphere sees it undimmed.
     """
-    if ray.nu_exact <= wp.cos(disc_radius):
+    if sun_weight <= wp.float64(0.0) or ray.hits_ground:
         return ZERO
-    solid_angle = PI * real(disc_radius) * real(disc_radius)
-    return spectral[SOLAR_IRRADIANCE] * (real(1.0) / solid_angle)
+    sun = spectral[SOLAR_IRRADIANCE] * real(sun_weight)
+    if not ray.enters_atmosphere:
+        return sun
+    return wp.cw_mul(sun, transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, ray.r, ray.mu))
 
 
 @wp.func
@@ -299,19 +306,13 @@ def pixel_radiance(
     scattering_table: wp.array4d(dtype=vec3r),
     single_mie_table: wp.array4d(dtype=vec3r),
     irradiance_table: wp.array2d(dtype=vec3r),
-    view: wp.vec3d,
-    sun_disc_radius: wp.float64,
+    ray: ViewRay,
 ) -> vec3r:
-    """The radiance arriving at the camera from the view direction (see the module notes)."""
-    ray = trace_view_ray(scene, atmosphere, view)
-    sun = ZERO
-    if scene.include_sun_disc != 0:
-        sun = solar_disc_radiance(atmosphere, spectral, ray, sun_disc_radius)
+    """The radiance arriving at the camera along `ray`, the sun's disc apart (see the module notes)."""
     if not ray.enters_atmosphere:
-        return sun
+        return ZERO
     if not ray.hits_ground:
-        sky = sky_radiance(atmosphere, scalars, scattering_table, single_mie_table, ray.r, ray.mu, ray.mu_s, ray.nu)
-        return sky + wp.cw_mul(sun, transmittance_to_top_atmosphere_boundary(atmosphere, transmittance, ray.r, ray.mu))
+        return sky_radiance(atmosphere, scalars, scattering_table, single_mie_table, ray.r, ray.mu, ray.mu_s, ray.nu)
     path_transmittance = transmittance_between_points(atmosphere, transmittance, ray.r, ray.mu, ray.r_p, ray.mu_p, True)
     ground = ZERO
     if scene.ground_model == GROUND_WATER_MODEL:
@@ -333,20 +334,14 @@ def render_pixels(
     single_mie_table: wp.array4d(dtype=vec3r),
     irradiance_table: wp.array2d(dtype=vec3r),
     view_directions: wp.array(dtype=wp.vec3d),
-    sun_disc_radii: wp.array(dtype=wp.float64),
+    sun_weights: wp.array(dtype=wp.float64),
     radiance: wp.array(dtype=vec3r),
+    sun: wp.array(dtype=vec3r),
 ):
-    """One thread per pixel: radiance[i] for view_directions[i], three wavelengths at a time."""
+    """One thread per pixel: radiance[i] (all but the sun) and sun[i] for view_directions[i], 3 wavelengths."""
     i = wp.tid()
+    ray = trace_view_ray(scene, atmosphere, view_directions[i])
     radiance[i] = pixel_radiance(
-        scene,
-        atmosphere,
-        spectral,
-        scalars,
-        transmittance,
-        scattering_table,
-        single_mie_table,
-        irradiance_table,
-        view_directions[i],
-        sun_disc_radii[i],
+        scene, atmosphere, spectral, scalars, transmittance, scattering_table, single_mie_table, irradiance_table, ray
     )
+    sun[i] = sun_radiance(atmosphere, spectral, transmittance, ray, sun_weights[i])

@@ -13,8 +13,8 @@ must agree up to how each evaluates them. What is compared, like with like:
   with up = +z are the same pinhole (horizontal fov, square pixels, pixel centres at +0.5, row 0
   at the top), checked below to 1e-12;
 * the same Sun: the image renderer draws the disc at its true radius here
-  (widen_sun_to_pixel=False, as the preview draws it; by default it widens a disc smaller than
-  a pixel), at E_sun / (pi alpha^2) times the transmittance, as the preview does;
+  (sun_integrated_over_pixels=False, as the preview draws it; by default it integrates the disc
+  over each pixel), at E_sun / (pi alpha^2) times the transmittance, as the preview does;
 * the same ground: the Lambertian sphere (ground='albedo').
 
 The tolerance, in 8-bit levels, on the pixels away from the discontinuities of the shading:
@@ -184,7 +184,7 @@ def _both_frames(renderer, tables, view: dict):
                             exposure=view["exposure"])
     result = render_image(tables, camera, sun_zenith_rad=math.radians(view["sun_zenith"]),
                           sun_azimuth_rad=math.radians(view["sun_azimuth"]), camera_position_m=position,
-                          include_sun_disc=True, ground="albedo", widen_sun_to_pixel=False)
+                          include_sun_disc=True, ground="albedo", sun_integrated_over_pixels=False)
     assert result.radiance.shape == (height, width, 3)  # earth(): 3 wavelengths, the preview's 3 channels
     expected = preview.to_uint8(preview.tone_map(result.radiance, view["exposure"]))
     keep = _edge_free_pixels(directions, position, sun, view["fov"], width, params)
