@@ -9,9 +9,11 @@ from hypothesis import strategies as st
 
 from atmos_warp.errors import OptionError
 from atmos_warp.cameras import (
+    PANORAMA_FRAMES,
     CAMERA_MODELS,
     Camera,
     direction_from_zenith_azimuth,
+    panorama_frame,
     zenith_azimuth_from_direction,
 )
 
@@ -293,3 +295,56 @@ def test_pinhole_solid_angles_sum_to_the_pyramid():
     assert solid_angles.sum() == pytest.approx(expected, rel=1e-12)
     # The centre pixel sees about 1/f^2 sr.
     assert solid_angles[100, 160] == pytest.approx(1 / camera.focal_length_px**2, rel=1e-4)
+
+
+# --------------------------------------------------------------------- panoramas for other programs
+def client_u(frame_name, d):
+    """The horizontal texture coordinate each client reads for a direction of its world, from its source."""
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    if frame_name in ("compass",):
+        return np.arctan2(x, y) / (2 * np.pi)  # compass azimuth / 360
+    if frame_name == "blender":  # Cycles, direction_to_equirectangular
+        return 0.5 - np.arctan2(y, x) / (2 * np.pi)
+    if frame_name == "mitsuba-y-up":  # Mitsuba 3, envmap.cpp
+        return np.arctan2(x, -z) / (2 * np.pi)
+    if frame_name == "mitsuba-z-up":  # the same in the envmap's local frame: local = to_world^T world
+        local = d @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+        return np.arctan2(local[..., 0], -local[..., 2]) / (2 * np.pi)
+    if frame_name == "unreal":  # TextureCompressorModule, DirectionToLongLat
+        return (1 + np.arctan2(x, -y) / np.pi) / 2
+    raise AssertionError(frame_name)
+
+
+def client_zenith(frame_name, d):
+    up = {"mitsuba-y-up": 1}.get(frame_name, 2)
+    return np.arccos(np.clip(d[..., up], -1, 1))
+
+
+@pytest.mark.parametrize("name", list(PANORAMA_FRAMES))
+def test_each_frame_puts_every_direction_where_its_client_reads_it(name):
+    frame = PANORAMA_FRAMES[name]
+    camera = frame.camera(72, 36)
+    directions, _ = camera.pixel_directions()
+    client = frame.client_direction(directions)
+    col = np.arange(72) + 0.5
+    u = np.mod(client_u(name, client), 1.0)
+    np.testing.assert_allclose(np.mod(u - col[None, :] / 72 + 0.5, 1.0) - 0.5, 0.0, atol=1e-12)
+    row = np.arange(36) + 0.5
+    np.testing.assert_allclose(client_zenith(name, client), np.broadcast_to((row / 36 * np.pi)[:, None], (36, 72)), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", list(PANORAMA_FRAMES))
+def test_the_sun_lands_at_the_column_of_its_azimuth_in_every_frame(name):
+    frame = PANORAMA_FRAMES[name]
+    camera = frame.camera(360, 180)
+    for azimuth_deg in (0.0, 90.0, 180.0, 250.0):
+        col, row, _ = camera.direction_to_pixel(direction_from_zenith_azimuth(math.radians(30.0), math.radians(azimuth_deg)))
+        assert col == pytest.approx((azimuth_deg - frame.yaw_deg) % 360.0, abs=1e-9)
+        assert row == pytest.approx(30.0)
+    # the axes are right-handed except Unreal's, which is left-handed
+    assert np.linalg.det(frame.enu_to_client) == (-1.0 if name == "unreal" else 1.0)
+
+
+def test_an_unknown_frame_is_refused_naming_the_valid_ones():
+    with pytest.raises(OptionError, match="valid frames are compass, blender"):
+        panorama_frame("maya")

@@ -14,7 +14,9 @@ from atmos_warp.errors import InputFileError, OptionError
 from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS, srgb_decode, srgb_encode
 from atmos_warp import image_io
 from atmos_warp.image_io import (
+    HALF_MAX,
     PREVIEW_EXPOSURE_KEY,
+    REC709_CHROMATICITIES,
     auto_exposure,
     metadata_from_header,
     read_image,
@@ -384,3 +386,43 @@ def test_write_png_refuses_bad_images(tmp_path):
     with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
         write_png(tmp_path / "x.png", np.zeros((2, 2, 4), np.uint8))
     assert files_in(tmp_path) == []
+
+
+# --------------------------------------------------------------------- half floats, standard attributes
+def test_half_float_exr_clamps_what_half_cannot_hold_and_says_so(tmp_path):
+    image = np.full((4, 6, 3), 0.25, np.float32)
+    image[1, 2] = (2.0e6, 1.5e6, 7.0e4)  # a sun pixel: above half's 65504
+    image[3, 5] = (65504.0, -1.0e5, 3.0)
+    write_exr(tmp_path / "h.exr", image, {"model": "test"}, pixel_type="half")
+    exr = OpenEXR.File(str(tmp_path / "h.exr"), separate_channels=True)
+    channels = {name: channel.pixels for name, channel in exr.channels().items()}
+    assert all(values.dtype == np.float16 and np.isfinite(values).all() for values in channels.values())
+    np.testing.assert_array_equal([channels[c][1, 2] for c in "RGB"], [HALF_MAX] * 3)
+    np.testing.assert_array_equal([channels[c][3, 5] for c in "RGB"], [HALF_MAX, -HALF_MAX, 3.0])
+    assert channels["R"][0, 0] == np.float16(0.25)
+    metadata = metadata_from_header(exr.header())
+    assert float(metadata["half_float_clamp"]) == HALF_MAX == 65504.0
+    assert int(metadata["half_float_clamped_pixels"]) == 2 and metadata["model"] == "test"
+
+
+def test_float_exr_keeps_the_sun_and_has_no_clamp_attribute(tmp_path):
+    image = np.full((2, 2, 3), 2.0e6, np.float32)
+    write_exr(tmp_path / "f.exr", image)
+    exr = OpenEXR.File(str(tmp_path / "f.exr"), separate_channels=True)
+    assert exr.channels()["G"].pixels.dtype == np.float32 and exr.channels()["G"].pixels.max() == 2.0e6
+    assert "half_float_clamp" not in metadata_from_header(exr.header())
+    with pytest.raises(OptionError, match="pixel type 'double'"):
+        write_exr(tmp_path / "d.exr", image, pixel_type="double")
+    assert files_in(tmp_path) == ["f.exr"]
+
+
+def test_standard_attributes_read_back_with_the_openexr_module(tmp_path):
+    write_exr(tmp_path / "env.exr", np.ones((2, 4, 3)), white_luminance_cd_m2=683.0, latlong_envmap=True)
+    header = OpenEXR.File(str(tmp_path / "env.exr")).header()
+    np.testing.assert_allclose(header["chromaticities"], REC709_CHROMATICITIES, atol=1e-7)
+    assert REC709_CHROMATICITIES[6:] == (0.3127, 0.3290)  # D65
+    assert header["whiteLuminance"] == 683.0
+    assert header["envmap"] == OpenEXR.ENVMAP_LATLONG
+    write_exr(tmp_path / "plain.exr", np.ones((2, 4, 3)))
+    plain = OpenEXR.File(str(tmp_path / "plain.exr")).header()
+    assert not {"chromaticities", "whiteLuminance", "envmap"} & set(plain)

@@ -18,8 +18,8 @@ from atmos_warp.lookups import TableLookup
 from atmos_warp.parameters import earth
 from atmos_warp.precompute import precompute_tables
 from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS
-from atmos_warp.cameras import Camera, zenith_azimuth_from_direction
-from render.image import render_image, render_single_vs_multiple, write_render
+from atmos_warp.cameras import Camera, direction_from_zenith_azimuth, zenith_azimuth_from_direction
+from render.image import render_image, render_single_vs_multiple, sun_weight_per_pixel, write_render
 from atmos_warp.image_io import metadata_from_header, read_image
 
 R = 6_360_000.0
@@ -262,7 +262,86 @@ def test_the_sun_disc_is_drawn_once_and_carries_the_sun_s_irradiance(tables, loo
     flux = np.sum(disc * camera.solid_angle_per_pixel())
     _, view_transmittance = lookup.sky_radiance(0.0, sun_zenith, sun_zenith, 0.0)
     expected = tables.parameters.solar_irradiance_w_m2_nm[1] * view_transmittance[0, 1]
-    assert flux == pytest.approx(expected, rel=0.1)
+    assert flux == pytest.approx(expected, rel=1e-5)
+
+
+def physical_sun_irradiance(tables, lookup, sun_zenith_rad):
+    """E_sun T(ground -> sun) per wavelength, from the transmittance table (independent of the renderer)."""
+    r = np.array([tables.parameters.bottom_radius_m])
+    transmittance = lookup.transmittance(r, np.array([math.cos(sun_zenith_rad)]))[0]
+    return np.asarray(tables.parameters.solar_irradiance_w_m2_nm) * transmittance
+
+
+@pytest.mark.parametrize("size", [(64, 32), (256, 128), (1024, 512)])
+def test_the_sun_s_share_of_the_pixels_adds_up_to_the_whole_sun_at_any_sub_pixel_position(size):
+    # 50 random sun positions inside pixels of three map sizes, from a sun 8x smaller than a
+    # pixel (64 wide) to one 1.5 pixels across (1024 wide), and a sun 3x larger than ours.
+    rng = np.random.default_rng(11)
+    width, height = size
+    camera = Camera("equirect", width, height, yaw_deg=37.0)
+    solid_angles = camera.solid_angle_per_pixel().ravel()
+    directions = camera.pixel_directions()[0].reshape(-1, 3)
+    for alpha, positions in ((0.004675, 50), (0.014, 10)):
+        for _ in range(positions):
+            zenith = rng.uniform(0.2, 2.9)
+            azimuth = rng.uniform(0.0, 2.0 * math.pi)
+            weights = sun_weight_per_pixel(camera, direction_from_zenith_azimuth(zenith, azimuth), alpha)
+            assert np.sum(weights * solid_angles) == pytest.approx(1.0, abs=1e-9)
+            # the disc lies where the sun is: its weighted centre within a pixel of the sun
+            centre = (weights * solid_angles) @ directions
+            sun = direction_from_zenith_azimuth(zenith, azimuth)
+            assert math.degrees(math.acos(min(1.0, centre @ sun / np.linalg.norm(centre)))) < 360.0 / width
+
+
+@pytest.mark.parametrize("size", [(64, 32), (256, 128), (512, 256)])
+def test_the_map_s_sun_irradiance_is_the_physical_one_within_1_percent(tables, lookup, size):
+    rng = np.random.default_rng(size[0])
+    width, height = size
+    camera = Camera("equirect", width, height)
+    solid_angles = camera.solid_angle_per_pixel()
+    for _ in range(4):
+        # the sun's centre at a random place inside a random pixel between 20 and 80 deg zenith
+        column, row = rng.integers(0, width), rng.integers(int(height * 20 / 180), int(height * 80 / 180))
+        azimuth = (column + rng.random()) / width * 2.0 * math.pi
+        zenith = (row + rng.random()) / height * math.pi
+        with_sun = render_image(tables, camera, sun_zenith_rad=zenith, sun_azimuth_rad=azimuth)
+        without = render_image(tables, camera, sun_zenith_rad=zenith, sun_azimuth_rad=azimuth, include_sun_disc=False)
+        in_the_map = np.einsum("hwc,hw->c", (with_sun.radiance - without.radiance).astype(np.float64), solid_angles)
+        expected = physical_sun_irradiance(tables, lookup, zenith)
+        np.testing.assert_allclose(in_the_map, expected, rtol=0.01)
+        np.testing.assert_allclose(with_sun.sun.spectral_irradiance_w_m2_nm, expected, rtol=1e-5)
+
+
+def test_the_planet_hides_the_part_of_the_disc_below_the_horizon():
+    camera = Camera("equirect", 256, 128)
+    on_the_ground = np.array([0.0, 0.0, R])
+    # the sun's centre on the horizon: half of the disc is below it
+    weights = sun_weight_per_pixel(camera, (0.0, 1.0, 0.0), 0.004675, True, on_the_ground, R)
+    assert np.sum(weights * camera.solid_angle_per_pixel().ravel()) == pytest.approx(0.5, abs=1e-3)
+
+
+def test_separate_sun_leaves_the_disc_out_and_describes_it_for_a_directional_light(tables, lookup, tmp_path):
+    from atmos_warp.cameras import PANORAMA_FRAMES
+    from atmos_warp.spectrum import MAX_LUMINOUS_EFFICACY_LM_W
+    from render.image import sun_light_path
+
+    zenith, azimuth = math.radians(50.0), math.radians(120.0)
+    frame = PANORAMA_FRAMES["mitsuba-y-up"]
+    result = render_image(tables, frame.camera(64, 32), sun_zenith_rad=zenith, sun_azimuth_rad=azimuth, include_sun_disc=False)
+    write_render(tmp_path / "sky.exr", result, frame=frame, sun_light=True)
+    described = json.loads(sun_light_path(tmp_path / "sky.exr").read_text())
+    header = metadata_from_header(read_image(tmp_path / "sky.exr").header)
+    assert json.loads(header["sun_light_json"]) == described
+    expected = physical_sun_irradiance(tables, lookup, zenith)
+    np.testing.assert_allclose(described["spectral_irradiance_w_m2_nm"], expected, rtol=1e-5)
+    assert described["illuminance_lux"] == pytest.approx(MAX_LUMINOUS_EFFICACY_LM_W * described["irradiance_w_m2"])
+    assert described["irradiance_w_m2"] == pytest.approx(luminance(described["irradiance_linear_srgb_w_m2"]))
+    # Mitsuba's y-up axes: x east, y up, z south; the light travels away from the sun
+    east, north, up = direction_from_zenith_azimuth(zenith, azimuth)
+    np.testing.assert_allclose(described["direction_to_sun"], [east, up, -north], atol=1e-12)
+    np.testing.assert_allclose(described["mitsuba_directional"]["direction"], [-east, -up, north], atol=1e-12)
+    assert described["angular_radius_rad"] == tables.parameters.sun_angular_radius_rad
+    assert float(header["sun_irradiance_w_m2"]) == pytest.approx(described["irradiance_w_m2"])
 
 
 def test_single_vs_multiple_shares_one_scale_and_multiple_scattering_adds_light(tables):
@@ -306,3 +385,41 @@ def test_the_exr_and_png_are_written_and_the_exr_reads_back_equal(tables, tmp_pa
     assert json.loads(metadata["camera_json"])["model"] == "fisheye-equidistant"
     assert float(metadata["preview_exposure"]) == exposure
     assert read_image(png).rgb.shape == (48, 48, 3)
+
+
+def read_exr_header_and_pixels(path):
+    import OpenEXR
+
+    exr = OpenEXR.File(str(path), separate_channels=True)
+    return exr.header(), {name: channel.pixels for name, channel in exr.channels().items()}
+
+
+@pytest.mark.parametrize("pixel_type,sun", [("half", True), ("half", False), ("float", True)])
+def test_half_floats_hold_no_infinity_and_the_header_carries_the_standard_attributes(tables, tmp_path, pixel_type, sun):
+    import OpenEXR
+
+    from atmos_warp.image_io import HALF_MAX
+
+    result = render_image(tables, Camera("equirect", 128, 64), sun_zenith_rad=0.6, sun_azimuth_rad=2.0, include_sun_disc=sun)
+    assert (result.rgb.max() > HALF_MAX) == sun  # the disc is brighter than half floats go
+    write_render(tmp_path / "map.exr", result, pixel_type=pixel_type)
+    header, channels = read_exr_header_and_pixels(tmp_path / "map.exr")
+    for values in channels.values():
+        assert values.dtype == (np.float16 if pixel_type == "half" else np.float32)
+        assert np.all(np.isfinite(values))
+    ours = {key[len("atmos_warp_"):]: value for key, value in header.items() if key.startswith("atmos_warp_")}
+    if pixel_type == "half":
+        assert float(ours["half_float_clamp"]) == HALF_MAX
+        assert (int(ours["half_float_clamped_pixels"]) > 0) == sun
+        assert np.max(channels["R"]) <= HALF_MAX
+    np.testing.assert_allclose(header["chromaticities"], (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290), atol=1e-7)
+    # RGB (1, 1, 1) has Y = 1 W m^-2 sr^-1 (XYZ without the 683 lm/W), i.e. 683 cd m^-2
+    assert header["whiteLuminance"] == pytest.approx(683.0, rel=1e-4)
+    assert header["envmap"] == OpenEXR.ENVMAP_LATLONG
+
+
+def test_only_panoramas_are_tagged_as_latlong_envmaps(tables, tmp_path):
+    result = render_image(tables, Camera("pinhole", 16, 8, 60.0), sun_zenith_rad=0.6, sun_azimuth_rad=2.0)
+    write_render(tmp_path / "view.exr", result)
+    header, _ = read_exr_header_and_pixels(tmp_path / "view.exr")
+    assert "envmap" not in header and "chromaticities" in header
