@@ -206,6 +206,32 @@ def _hidden_by_the_planet(directions: np.ndarray, camera_from_centre, bottom_rad
     return (along < 0.0) & (along**2 - (x @ x - bottom_radius_m**2) >= 0.0)
 
 
+def _pixel_solid_angle_at(camera: Camera, direction: np.ndarray, solid_angles: np.ndarray) -> float:
+    """The solid angle (sr) of the pixel that `direction` falls in (the nearest one if off the image)."""
+    col, row, _ = camera.direction_to_pixel(direction)
+    nearest = (int(np.clip(np.nan_to_num(row), 0, camera.height - 1)), int(np.clip(np.nan_to_num(col), 0, camera.width - 1)))
+    return max(float(solid_angles[nearest]), 1e-300)
+
+
+def sun_drawn_by_pixel_centres(
+    camera: Camera, sun_direction, angular_radius_rad: float, integrated_over_pixels: bool = True, solid_angles=None
+) -> bool:
+    """Whether the disc is drawn where pixel centres fall inside it rather than integrated over pixels.
+
+    So it is with `integrated_over_pixels` False (as the preview draws it), or where the pixels
+    are fine enough to resolve the disc: its radius is more than
+    SUN_RADIUS_IN_PIXELS_DRAWN_BY_CENTRES pixel spacings (sqrt of the pixel's solid angle), and
+    pixel centres then count its area to ~0.3 %. A resolved disc is seen through the
+    transmittance along each pixel's view (its lower limb redder near the horizon).
+    """
+    if not integrated_over_pixels:
+        return True
+    s = np.asarray(sun_direction, dtype=np.float64)
+    solid_angles = camera.solid_angle_per_pixel() if solid_angles is None else solid_angles
+    spacing = math.sqrt(_pixel_solid_angle_at(camera, s / np.linalg.norm(s), solid_angles))
+    return angular_radius_rad > SUN_RADIUS_IN_PIXELS_DRAWN_BY_CENTRES * spacing
+
+
 def sun_weight_per_pixel(
     camera: Camera,
     sun_direction,
@@ -228,10 +254,9 @@ def sun_weight_per_pixel(
     (each point carries 1/n of the sun; the points that fall off the image are the part of
     the sun it does not show), the shape of the disc inside the pixels is good to 1/n.
 
-    Where pixels are finer than the disc (its radius > SUN_RADIUS_IN_PIXELS_DRAWN_BY_CENTRES
-    pixel spacings), or with `integrated_over_pixels` False (as the preview draws it), the
-    disc is drawn where pixel centres fall inside it, at the radiance E_sun / (2 pi (1 -
-    cos alpha)) of a uniform disc. With `camera_from_centre` given (m, from the planet centre),
+    Where `sun_drawn_by_pixel_centres` (pixels that resolve the disc, or `integrated_over_pixels`
+    False), the disc is drawn where pixel centres fall inside it, at the radiance
+    E_sun / (2 pi (1 - cos alpha)) of a uniform disc. With `camera_from_centre` given (m, from the planet centre),
     the part of the disc that the planet hides from the camera is left out (a sun half set).
     `pixel_directions` (H, W, 3), when the caller has them, saves computing them again.
     """
@@ -239,17 +264,15 @@ def sun_weight_per_pixel(
     s = s / np.linalg.norm(s)
     width, height = camera.width, camera.height
     solid_angles = camera.solid_angle_per_pixel()
-    col, row, _ = camera.direction_to_pixel(s)
-    nearest = (int(np.clip(np.nan_to_num(row), 0, height - 1)), int(np.clip(np.nan_to_num(col), 0, width - 1)))
-    spacing = math.sqrt(max(float(solid_angles[nearest]), 1e-300))
     disc_solid_angle = 2.0 * math.pi * (1.0 - math.cos(angular_radius_rad))
-    if not integrated_over_pixels or angular_radius_rad > SUN_RADIUS_IN_PIXELS_DRAWN_BY_CENTRES * spacing:
+    if sun_drawn_by_pixel_centres(camera, s, angular_radius_rad, integrated_over_pixels, solid_angles):
         directions = (camera.pixel_directions()[0] if pixel_directions is None else pixel_directions).reshape(-1, 3)
         inside = directions @ s > math.cos(angular_radius_rad)
         if camera_from_centre is not None:
             inside &= ~_hidden_by_the_planet(directions, camera_from_centre, bottom_radius_m)
         return inside / disc_solid_angle
-    count = max(MIN_SUN_SAMPLES, int(math.ceil(SUN_SAMPLES_PER_PIXEL * disc_solid_angle / spacing**2)))
+    spacing_squared = _pixel_solid_angle_at(camera, s, solid_angles)
+    count = max(MIN_SUN_SAMPLES, int(math.ceil(SUN_SAMPLES_PER_PIXEL * disc_solid_angle / spacing_squared)))
     points = _points_on_the_sun(s, angular_radius_rad, count)
     col, row, visible = camera.direction_to_pixel(points)
     if camera_from_centre is not None:
@@ -328,18 +351,20 @@ def render_image(
     directions, valid = camera.pixel_directions()
     sun_direction = direction_from_zenith_azimuth(float(sun_zenith_rad), float(sun_azimuth_rad))
     n = camera.width * camera.height
-    weights = np.zeros(n)
+    # The disc's weights go to the kernel where the pixels resolve it (each pixel sees it through the
+    # transmittance along its own view), or are spread here (`spread_weights`) times the sun's
+    # irradiance at the camera, E_sun T(camera -> sun): a pixel of a small map spans up to 3 deg, and
+    # the transmittance towards its centre is not the sun's. That irradiance is the sun term of one
+    # more ray, towards the sun's centre with the weight 1 sr^-1, through the same code as the pixels.
+    kernel_weights, spread_weights = np.zeros(n), np.zeros(n)
     if include_sun_disc:
         weights = sun_weight_per_pixel(
             camera, sun_direction, p.sun_angular_radius_rad, sun_integrated_over_pixels, camera_from_centre, p.bottom_radius_m, directions
         )
-    # One more ray, towards the sun's centre with the weight 1 sr^-1: its sun term is the sun's
-    # irradiance at the camera, E_sun T(camera -> sun), through the same code as the pixels. The
-    # disc's pixels get it times their weight: the disc is seen through the transmittance towards
-    # the sun (not towards the pixel's centre, up to 3 deg away on a small map), so the image holds
-    # exactly the sun's irradiance.
+        resolved = sun_drawn_by_pixel_centres(camera, sun_direction, p.sun_angular_radius_rad, sun_integrated_over_pixels)
+        kernel_weights, spread_weights = (weights, spread_weights) if resolved else (kernel_weights, weights)
     view_directions_and_sun = np.concatenate([directions.reshape(n, 3), sun_direction[None, :]])
-    weights_and_sun = np.concatenate([np.zeros(n), [1.0]])
+    weights_and_sun = np.concatenate([kernel_weights, [1.0]])
     seconds["directions"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -386,8 +411,9 @@ def render_image(
 
     start = time.perf_counter()
     sky = _gather_channels(lookups, per_group)[:n]
-    sun_irradiance = _gather_channels(lookups, sun_per_group)[n].astype(np.float64)
-    sun = (weights[:, None] * sun_irradiance[None, :]).astype(np.float32)
+    sun_seen = _gather_channels(lookups, sun_per_group)
+    sun_irradiance = sun_seen[n].astype(np.float64)
+    sun = sun_seen[:n] + (spread_weights[:, None] * sun_irradiance[None, :]).astype(np.float32)
     radiance = (sky + sun).reshape(camera.height, camera.width, p.n_wavelengths)
     radiance[~valid] = 0.0
     to_srgb = spectral_radiance_to_linear_srgb_matrix(p.wavelengths_nm)

@@ -423,3 +423,44 @@ def test_only_panoramas_are_tagged_as_latlong_envmaps(tables, tmp_path):
     write_render(tmp_path / "view.exr", result)
     header, _ = read_exr_header_and_pixels(tmp_path / "view.exr")
     assert "envmap" not in header and "chromaticities" in header
+
+
+# ----------------------------------------------------------------------------- (5) the command line
+def test_render_command_writes_a_panorama_in_a_client_frame_with_the_sun_where_its_azimuth_says(tmp_path, capsys):
+    from app.cli import main
+
+    from atmos_warp.cameras import PANORAMA_FRAMES
+
+    common = ["render", "--view", "panorama", "--table-size", "tiny", "--size", "72x36", "--sun-zenith", "47", "--sun-azimuth", "103"]
+    assert main(common + ["--frame", "blender", "-o", str(tmp_path / "disc.exr")]) == 0
+    image = read_image(tmp_path / "disc.exr")
+    row, column = np.unravel_index(np.argmax(luminance(image.rgb)), image.rgb.shape[:2])
+    # Blender's frame: column 0 starts at azimuth 270, so azimuth 103 is (103 - 270) mod 360 = 193 deg in
+    assert (row, column) == (int(47 / 180 * 36), int((103.0 - PANORAMA_FRAMES["blender"].yaw_deg) % 360 / 360 * 72)) == (9, 38)
+    assert metadata_from_header(image.header)["panorama_frame"] == "blender"
+    assert main(common + ["--frame", "unreal", "--sun", "separate", "--pixel-type", "half", "-o", str(tmp_path / "sky.exr")]) == 0
+    described = json.loads((tmp_path / "sky.sun.json").read_text())
+    assert described["frame"] == "unreal" and described["unreal_directional_light"]["rotation_pitch_deg"] == pytest.approx(-43.0)
+    # the light travels away from the sun: towards azimuth 283, i.e. yaw = 283 with X north, Y east
+    assert described["unreal_directional_light"]["rotation_yaw_deg"] % 360 == pytest.approx(283.0)
+    assert np.all(np.isfinite(read_image(tmp_path / "sky.exr").rgb))
+    assert "sky.sun.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "options,words",
+    [
+        (["--view", "panorama", "--frame", "maya"], ["--frame 'maya'", "compass, blender, mitsuba-y-up"]),
+        (["--view", "ground", "--frame", "blender"], ["--frame blender", "equirect"]),
+        (["--view", "panorama", "--frame", "blender", "--yaw", "30"], ["--frame blender", "--yaw"]),
+    ],
+)
+def test_render_command_refuses_a_frame_it_cannot_honour_with_one_line_and_writes_nothing(tmp_path, capsys, options, words):
+    from app.cli import main
+
+    code = main(["render", "--table-size", "tiny", *options, "-o", str(tmp_path / "x.exr")])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert all(word in lines[0] for word in words), lines[0]
+    assert list(tmp_path.iterdir()) == []
