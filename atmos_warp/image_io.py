@@ -8,7 +8,9 @@ place that knows about file formats:
   opens the file with `separate_channels=True`, so that every channel arrives as its own
   (H, W) numpy array whatever its pixel type (HALF -> float16, FLOAT -> float32,
   UINT -> uint32) and we pick R, G, B (or a lone Y) ourselves. Writing passes a header dict
-  and a dict of channel arrays to `OpenEXR.File(header, channels).write(path)`.
+  and a dict of channel arrays to `OpenEXR.File(header, channels).write(path)`, FLOAT or HALF
+  pixels (half clamped at 65504, said in the header), with the standard `chromaticities`,
+  `whiteLuminance` and `envmap` attributes where the caller states them.
 * PNG and JPEG (read; PNG write) through Pillow. These files hold sRGB-*encoded* values, so
   reading decodes them to linear with the IEC 61966-2-1 curve. Pillow reduces 16-bit RGB PNGs
   to 8 bits, so 16-bit non-interlaced PNGs are decoded here (a small, vectorised PNG

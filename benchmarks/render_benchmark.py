@@ -9,7 +9,7 @@ Two images, each against a target of 1 s on this machine (Warp's CPU backend):
 * `planet`: a 1024x1024 pinhole view of the whole planet from 20,000 km (ground, limb, space).
 
 Prints one table (stage, size, seconds, ratio): per image the total and its stages
-(`directions`: the camera's pixel directions and the sun's disc radii in numpy; `upload`: the
+(`directions`: the camera's pixel directions and the sun's share of each pixel in numpy; `upload`: the
 tables to Warp arrays, once per table set; `kernel`: the Warp launch; `color`: spectral to linear
 sRGB); the ratio of a total is to the target, of a stage its share of the total. Times are the
 best of --repeats runs after one warm-up run (kernel compilation and the upload excluded).

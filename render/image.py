@@ -22,8 +22,15 @@ What comes out. `RenderResult.radiance` is spectral radiance (H, W, C), one chan
 wavelength of the tables, W m^-2 sr^-1 nm^-1; `rgb` is linear sRGB on the same absolute scale
 (atmos_warp.spectrum.spectral_radiance_to_linear_srgb_matrix: the CIE 1931 integral, or the
 lambda^-3 reconstruction for 3 wavelengths, XYZ without the 683 lm/W factor). Exposure is the
-caller's: `write_render` writes the EXR (linear sRGB, parameters and camera in the header) and
-a PNG preview at an exposure given or chosen from the image.
+caller's: `write_render` writes the EXR (linear sRGB, parameters and camera in the header, the
+standard chromaticities, whiteLuminance and, for panoramas, envmap attributes; float or half)
+and a PNG preview at an exposure given or chosen from the image.
+
+The sun. Its disc is drawn with its radiance integrated over each pixel's solid angle
+(`sun_weight_per_pixel`), so that the image holds the sun's irradiance exactly at any size;
+`RenderResult.sun` describes it as a directional light (`SunLight`), which `write_render`
+writes beside the EXR for a render without the disc (`atmos-warp render --sun separate`), in
+the axes of the panorama's frame (atmos_warp.cameras.PANORAMA_FRAMES, docs/conventions.md).
 
 Pixels off the image (outside a fisheye's circle) are black.
 """
@@ -240,6 +247,7 @@ def sun_weight_per_pixel(
     camera_from_centre=None,
     bottom_radius_m: float = 0.0,
     pixel_directions: np.ndarray | None = None,
+    solid_angles: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per pixel (H*W,), the share of the sun's disc that it sees per steradian, sr^-1.
 
@@ -258,12 +266,13 @@ def sun_weight_per_pixel(
     False), the disc is drawn where pixel centres fall inside it, at the radiance
     E_sun / (2 pi (1 - cos alpha)) of a uniform disc. With `camera_from_centre` given (m, from the planet centre),
     the part of the disc that the planet hides from the camera is left out (a sun half set).
-    `pixel_directions` (H, W, 3), when the caller has them, saves computing them again.
+    `pixel_directions` (H, W, 3) and `solid_angles` (H, W), when the caller has them, save
+    computing them again.
     """
     s = np.asarray(sun_direction, dtype=np.float64)
     s = s / np.linalg.norm(s)
     width, height = camera.width, camera.height
-    solid_angles = camera.solid_angle_per_pixel()
+    solid_angles = camera.solid_angle_per_pixel() if solid_angles is None else solid_angles
     disc_solid_angle = 2.0 * math.pi * (1.0 - math.cos(angular_radius_rad))
     if sun_drawn_by_pixel_centres(camera, s, angular_radius_rad, integrated_over_pixels, solid_angles):
         directions = (camera.pixel_directions()[0] if pixel_directions is None else pixel_directions).reshape(-1, 3)
@@ -358,10 +367,12 @@ def render_image(
     # more ray, towards the sun's centre with the weight 1 sr^-1, through the same code as the pixels.
     kernel_weights, spread_weights = np.zeros(n), np.zeros(n)
     if include_sun_disc:
+        solid_angles = camera.solid_angle_per_pixel()
         weights = sun_weight_per_pixel(
-            camera, sun_direction, p.sun_angular_radius_rad, sun_integrated_over_pixels, camera_from_centre, p.bottom_radius_m, directions
+            camera, sun_direction, p.sun_angular_radius_rad, sun_integrated_over_pixels, camera_from_centre, p.bottom_radius_m,
+            directions, solid_angles,
         )
-        resolved = sun_drawn_by_pixel_centres(camera, sun_direction, p.sun_angular_radius_rad, sun_integrated_over_pixels)
+        resolved = sun_drawn_by_pixel_centres(camera, sun_direction, p.sun_angular_radius_rad, sun_integrated_over_pixels, solid_angles)
         kernel_weights, spread_weights = (weights, spread_weights) if resolved else (kernel_weights, weights)
     view_directions_and_sun = np.concatenate([directions.reshape(n, 3), sun_direction[None, :]])
     weights_and_sun = np.concatenate([kernel_weights, [1.0]])
@@ -410,11 +421,13 @@ def render_image(
     seconds["kernel"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    sky = _gather_channels(lookups, per_group)[:n]
-    sun_seen = _gather_channels(lookups, sun_per_group)
-    sun_irradiance = sun_seen[n].astype(np.float64)
-    sun = sun_seen[:n] + (spread_weights[:, None] * sun_irradiance[None, :]).astype(np.float32)
-    radiance = (sky + sun).reshape(camera.height, camera.width, p.n_wavelengths)
+    radiance = _gather_channels(lookups, per_group, slice(0, n))
+    sun_irradiance = _gather_channels(lookups, sun_per_group, slice(n, n + 1))[0].astype(np.float64)
+    if np.any(kernel_weights):
+        radiance += _gather_channels(lookups, sun_per_group, slice(0, n))
+    disc = np.flatnonzero(spread_weights)
+    radiance[disc] += (spread_weights[disc, None] * sun_irradiance[None, :]).astype(np.float32)
+    radiance = radiance.reshape(camera.height, camera.width, p.n_wavelengths)
     radiance[~valid] = 0.0
     to_srgb = spectral_radiance_to_linear_srgb_matrix(p.wavelengths_nm)
     rgb = radiance @ to_srgb.astype(np.float32).T
@@ -440,12 +453,13 @@ def render_image(
     )
 
 
-def _gather_channels(lookups: AtmospherePrecomputation, per_group: list) -> np.ndarray:
-    """(n, C) float32 from the per-group (n, 3) outputs, padding slots dropped."""
+def _gather_channels(lookups: AtmospherePrecomputation, per_group: list, rows=slice(None)) -> np.ndarray:
+    """(n, C) float32 from the per-group (n, 3) outputs (their `rows`), padding slots dropped."""
     n_channels = lookups.parameters.n_wavelengths
-    out = np.empty((per_group[0].shape[0], n_channels), dtype=np.float32)
+    first = per_group[0].numpy()[rows]
+    out = np.empty((first.shape[0], n_channels), dtype=np.float32)
     for group, values in zip(lookups.groups, per_group):
-        values = values.numpy()
+        values = values.numpy()[rows]
         for slot, channel in enumerate(group.channels):
             if not group.padded[slot]:
                 out[:, channel] = values[:, slot]
