@@ -464,3 +464,29 @@ def test_render_command_refuses_a_frame_it_cannot_honour_with_one_line_and_write
     assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
     assert all(word in lines[0] for word in words), lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("frame_name", ["blender", "unreal"])
+def test_the_directional_light_s_rotation_points_it_away_from_the_sun(tables, frame_name):
+    from atmos_warp.cameras import PANORAMA_FRAMES
+    from render.image import sun_light_description
+
+    frame = PANORAMA_FRAMES[frame_name]
+    for zenith_deg, azimuth_deg in ((30.0, 0.0), (75.0, 120.0), (60.0, 250.0)):
+        result = render_image(tables, frame.camera(16, 8), sun_zenith_rad=math.radians(zenith_deg), sun_azimuth_rad=math.radians(azimuth_deg))
+        described = sun_light_description(result.sun, result.wavelengths_nm, frame)
+        away = -np.asarray(described["direction_to_sun"])
+        if frame_name == "blender":  # a Sun lamp shines along its local -Z, rotated by Euler XYZ: R_z R_y R_x
+            a, b, c = described["blender_sun"]["rotation_euler_xyz_rad"]
+            rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+            ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+            rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
+            shines = rz @ ry @ rx @ np.array([0.0, 0.0, -1.0])
+            colour_times_strength = np.asarray(described["blender_sun"]["color"]) * described["blender_sun"]["strength_w_m2"]
+            np.testing.assert_allclose(colour_times_strength, described["irradiance_linear_srgb_w_m2"], rtol=1e-12)
+        else:  # an Unreal light shines along its forward X: (cos p cos y, cos p sin y, sin p)
+            light = described["unreal_directional_light"]
+            p, y = math.radians(light["rotation_pitch_deg"]), math.radians(light["rotation_yaw_deg"])
+            shines = np.array([math.cos(p) * math.cos(y), math.cos(p) * math.sin(y), math.sin(p)])
+            assert light["intensity_lux"] == pytest.approx(described["illuminance_lux"])
+        np.testing.assert_allclose(shines, away, atol=1e-12)
