@@ -214,6 +214,7 @@ def add_subcommands(commands) -> None:
         help="disc (default): the sun in the image, its energy exact at any size; separate: the sky without it, "
         "plus the sun as a directional light in the header and in OUTPUT.sun.json; none",
     )
+    # atmos_warp.image_io.PIXEL_TYPES, spelled out so that the parser loads no image library (tests/test_render.py)
     p.add_argument("--pixel-type", choices=("float", "half"), default="float", help="EXR pixels (half: values clamped at 65504, stated in the header)")
     p.add_argument("-o", "--output", type=Path, required=True, help="output .exr (PNG beside it)")
     p.set_defaults(handler=command_render)

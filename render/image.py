@@ -65,11 +65,6 @@ from . import image_kernels
 
 GROUND_MODELS = {"albedo": 0, "water": 1}
 
-#: What `atmos-warp render --sun` does with the sun's disc: drawn in the image (its radiance
-#: integrated over each pixel's solid angle), left out and described apart for a directional
-#: light (`write_render(..., sun_light=True)`), or left out.
-SUN_MODES = ("disc", "separate", "none")
-
 #: A sun smaller than this many pixel spacings across its radius is integrated over the pixels
 #: (`sun_weight_per_pixel`); a larger one is drawn where pixel centres fall inside it.
 SUN_RADIUS_IN_PIXELS_DRAWN_BY_CENTRES = 32.0

@@ -447,6 +447,16 @@ def test_render_command_writes_a_panorama_in_a_client_frame_with_the_sun_where_i
     assert "sky.sun.json" in capsys.readouterr().err
 
 
+def test_render_command_offers_the_pixel_types_the_exr_writer_knows():
+    from app.cli import build_parser
+
+    from atmos_warp.image_io import PIXEL_TYPES
+
+    render_parser = build_parser()._subparsers._group_actions[0].choices["render"]
+    pixel_type = next(action for action in render_parser._actions if action.dest == "pixel_type")
+    assert tuple(pixel_type.choices) == PIXEL_TYPES
+
+
 @pytest.mark.parametrize(
     "options,words",
     [
