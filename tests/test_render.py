@@ -18,8 +18,8 @@ from atmos_warp.lookups import TableLookup
 from atmos_warp.parameters import earth
 from atmos_warp.precompute import precompute_tables
 from atmos_warp.spectrum import LINEAR_SRGB_LUMINANCE_WEIGHTS
-from atmos_warp.cameras import Camera, zenith_azimuth_from_direction
-from render.image import render_image, render_single_vs_multiple, write_render
+from atmos_warp.cameras import Camera, direction_from_zenith_azimuth, zenith_azimuth_from_direction
+from render.image import render_image, render_single_vs_multiple, sun_weight_per_pixel, write_render
 from atmos_warp.image_io import metadata_from_header
 from atmos_warp.image_reading import read_image
 
@@ -263,7 +263,86 @@ def test_the_sun_disc_is_drawn_once_and_carries_the_sun_s_irradiance(tables, loo
     flux = np.sum(disc * camera.solid_angle_per_pixel())
     _, view_transmittance = lookup.sky_radiance(0.0, sun_zenith, sun_zenith, 0.0)
     expected = tables.parameters.solar_irradiance_w_m2_nm[1] * view_transmittance[0, 1]
-    assert flux == pytest.approx(expected, rel=0.1)
+    assert flux == pytest.approx(expected, rel=1e-5)
+
+
+def physical_sun_irradiance(tables, lookup, sun_zenith_rad):
+    """E_sun T(ground -> sun) per wavelength, from the transmittance table (independent of the renderer)."""
+    r = np.array([tables.parameters.bottom_radius_m])
+    transmittance = lookup.transmittance(r, np.array([math.cos(sun_zenith_rad)]))[0]
+    return np.asarray(tables.parameters.solar_irradiance_w_m2_nm) * transmittance
+
+
+@pytest.mark.parametrize("size", [(64, 32), (256, 128), (1024, 512)])
+def test_the_sun_s_share_of_the_pixels_adds_up_to_the_whole_sun_at_any_sub_pixel_position(size):
+    # 50 random sun positions inside pixels of three map sizes, from a sun 8x smaller than a
+    # pixel (64 wide) to one 1.5 pixels across (1024 wide), and a sun 3x larger than ours.
+    rng = np.random.default_rng(11)
+    width, height = size
+    camera = Camera("equirect", width, height, yaw_deg=37.0)
+    solid_angles = camera.solid_angle_per_pixel().ravel()
+    directions = camera.pixel_directions()[0].reshape(-1, 3)
+    for alpha, positions in ((0.004675, 50), (0.014, 10)):
+        for _ in range(positions):
+            zenith = rng.uniform(0.2, 2.9)
+            azimuth = rng.uniform(0.0, 2.0 * math.pi)
+            weights = sun_weight_per_pixel(camera, direction_from_zenith_azimuth(zenith, azimuth), alpha)
+            assert np.sum(weights * solid_angles) == pytest.approx(1.0, abs=1e-9)
+            # the disc lies where the sun is: its weighted centre within a pixel of the sun
+            centre = (weights * solid_angles) @ directions
+            sun = direction_from_zenith_azimuth(zenith, azimuth)
+            assert math.degrees(math.acos(min(1.0, centre @ sun / np.linalg.norm(centre)))) < 360.0 / width
+
+
+@pytest.mark.parametrize("size", [(64, 32), (256, 128), (512, 256)])
+def test_the_map_s_sun_irradiance_is_the_physical_one_within_1_percent(tables, lookup, size):
+    rng = np.random.default_rng(size[0])
+    width, height = size
+    camera = Camera("equirect", width, height)
+    solid_angles = camera.solid_angle_per_pixel()
+    for _ in range(4):
+        # the sun's centre at a random place inside a random pixel between 20 and 80 deg zenith
+        column, row = rng.integers(0, width), rng.integers(int(height * 20 / 180), int(height * 80 / 180))
+        azimuth = (column + rng.random()) / width * 2.0 * math.pi
+        zenith = (row + rng.random()) / height * math.pi
+        with_sun = render_image(tables, camera, sun_zenith_rad=zenith, sun_azimuth_rad=azimuth)
+        without = render_image(tables, camera, sun_zenith_rad=zenith, sun_azimuth_rad=azimuth, include_sun_disc=False)
+        in_the_map = np.einsum("hwc,hw->c", (with_sun.radiance - without.radiance).astype(np.float64), solid_angles)
+        expected = physical_sun_irradiance(tables, lookup, zenith)
+        np.testing.assert_allclose(in_the_map, expected, rtol=0.01)
+        np.testing.assert_allclose(with_sun.sun.spectral_irradiance_w_m2_nm, expected, rtol=1e-5)
+
+
+def test_the_planet_hides_the_part_of_the_disc_below_the_horizon():
+    camera = Camera("equirect", 256, 128)
+    on_the_ground = np.array([0.0, 0.0, R])
+    # the sun's centre on the horizon: half of the disc is below it
+    weights = sun_weight_per_pixel(camera, (0.0, 1.0, 0.0), 0.004675, True, on_the_ground, R)
+    assert np.sum(weights * camera.solid_angle_per_pixel().ravel()) == pytest.approx(0.5, abs=1e-3)
+
+
+def test_separate_sun_leaves_the_disc_out_and_describes_it_for_a_directional_light(tables, lookup, tmp_path):
+    from atmos_warp.cameras import PANORAMA_FRAMES
+    from atmos_warp.spectrum import MAX_LUMINOUS_EFFICACY_LM_W
+    from render.image import sun_light_path
+
+    zenith, azimuth = math.radians(50.0), math.radians(120.0)
+    frame = PANORAMA_FRAMES["mitsuba-y-up"]
+    result = render_image(tables, frame.camera(64, 32), sun_zenith_rad=zenith, sun_azimuth_rad=azimuth, include_sun_disc=False)
+    write_render(tmp_path / "sky.exr", result, frame=frame, sun_light=True)
+    described = json.loads(sun_light_path(tmp_path / "sky.exr").read_text())
+    header = metadata_from_header(read_image(tmp_path / "sky.exr").header)
+    assert json.loads(header["sun_light_json"]) == described
+    expected = physical_sun_irradiance(tables, lookup, zenith)
+    np.testing.assert_allclose(described["spectral_irradiance_w_m2_nm"], expected, rtol=1e-5)
+    assert described["illuminance_lux"] == pytest.approx(MAX_LUMINOUS_EFFICACY_LM_W * described["irradiance_w_m2"])
+    assert described["irradiance_w_m2"] == pytest.approx(luminance(described["irradiance_linear_srgb_w_m2"]))
+    # Mitsuba's y-up axes: x east, y up, z south; the light travels away from the sun
+    east, north, up = direction_from_zenith_azimuth(zenith, azimuth)
+    np.testing.assert_allclose(described["direction_to_sun"], [east, up, -north], atol=1e-12)
+    np.testing.assert_allclose(described["mitsuba_directional"]["direction"], [-east, -up, north], atol=1e-12)
+    assert described["angular_radius_rad"] == tables.parameters.sun_angular_radius_rad
+    assert float(header["sun_irradiance_w_m2"]) == pytest.approx(described["irradiance_w_m2"])
 
 
 def test_single_vs_multiple_shares_one_scale_and_multiple_scattering_adds_light(tables):
@@ -307,3 +386,118 @@ def test_the_exr_and_png_are_written_and_the_exr_reads_back_equal(tables, tmp_pa
     assert json.loads(metadata["camera_json"])["model"] == "fisheye-equidistant"
     assert float(metadata["preview_exposure"]) == exposure
     assert read_image(png).rgb.shape == (48, 48, 3)
+
+
+def read_exr_header_and_pixels(path):
+    import OpenEXR
+
+    exr = OpenEXR.File(str(path), separate_channels=True)
+    return exr.header(), {name: channel.pixels for name, channel in exr.channels().items()}
+
+
+@pytest.mark.parametrize("pixel_type,sun", [("half", True), ("half", False), ("float", True)])
+def test_half_floats_hold_no_infinity_and_the_header_carries_the_standard_attributes(tables, tmp_path, pixel_type, sun):
+    import OpenEXR
+
+    from atmos_warp.image_io import HALF_MAX
+
+    result = render_image(tables, Camera("equirect", 128, 64), sun_zenith_rad=0.6, sun_azimuth_rad=2.0, include_sun_disc=sun)
+    assert (result.rgb.max() > HALF_MAX) == sun  # the disc is brighter than half floats go
+    write_render(tmp_path / "map.exr", result, pixel_type=pixel_type)
+    header, channels = read_exr_header_and_pixels(tmp_path / "map.exr")
+    for values in channels.values():
+        assert values.dtype == (np.float16 if pixel_type == "half" else np.float32)
+        assert np.all(np.isfinite(values))
+    ours = {key[len("atmos_warp_"):]: value for key, value in header.items() if key.startswith("atmos_warp_")}
+    if pixel_type == "half":
+        assert float(ours["half_float_clamp"]) == HALF_MAX
+        assert (int(ours["half_float_clamped_pixels"]) > 0) == sun
+        assert np.max(channels["R"]) <= HALF_MAX
+    np.testing.assert_allclose(header["chromaticities"], (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290), atol=1e-7)
+    # RGB (1, 1, 1) has Y = 1 W m^-2 sr^-1 (XYZ without the 683 lm/W), i.e. 683 cd m^-2
+    assert header["whiteLuminance"] == pytest.approx(683.0, rel=1e-4)
+    assert header["envmap"] == OpenEXR.ENVMAP_LATLONG
+
+
+def test_only_panoramas_are_tagged_as_latlong_envmaps(tables, tmp_path):
+    result = render_image(tables, Camera("pinhole", 16, 8, 60.0), sun_zenith_rad=0.6, sun_azimuth_rad=2.0)
+    write_render(tmp_path / "view.exr", result)
+    header, _ = read_exr_header_and_pixels(tmp_path / "view.exr")
+    assert "envmap" not in header and "chromaticities" in header
+
+
+# ----------------------------------------------------------------------------- (5) the command line
+def test_render_command_writes_a_panorama_in_a_client_frame_with_the_sun_where_its_azimuth_says(tmp_path, capsys):
+    from app.cli import main
+
+    from atmos_warp.cameras import PANORAMA_FRAMES
+
+    common = ["render", "--view", "panorama", "--table-size", "tiny", "--size", "72x36", "--sun-zenith", "47", "--sun-azimuth", "103"]
+    assert main(common + ["--frame", "blender", "-o", str(tmp_path / "disc.exr")]) == 0
+    image = read_image(tmp_path / "disc.exr")
+    row, column = np.unravel_index(np.argmax(luminance(image.rgb)), image.rgb.shape[:2])
+    # Blender's frame: column 0 starts at azimuth 270, so azimuth 103 is (103 - 270) mod 360 = 193 deg in
+    assert (row, column) == (int(47 / 180 * 36), int((103.0 - PANORAMA_FRAMES["blender"].yaw_deg) % 360 / 360 * 72)) == (9, 38)
+    assert metadata_from_header(image.header)["panorama_frame"] == "blender"
+    assert main(common + ["--frame", "unreal", "--sun", "separate", "--pixel-type", "half", "-o", str(tmp_path / "sky.exr")]) == 0
+    described = json.loads((tmp_path / "sky.sun.json").read_text())
+    assert described["frame"] == "unreal" and described["unreal_directional_light"]["rotation_pitch_deg"] == pytest.approx(-43.0)
+    # the light travels away from the sun: towards azimuth 283, i.e. yaw = 283 with X north, Y east
+    assert described["unreal_directional_light"]["rotation_yaw_deg"] % 360 == pytest.approx(283.0)
+    assert np.all(np.isfinite(read_image(tmp_path / "sky.exr").rgb))
+    assert "sky.sun.json" in capsys.readouterr().err
+
+
+def test_render_command_offers_the_pixel_types_the_exr_writer_knows():
+    from app.cli import build_parser
+
+    from atmos_warp.image_io import PIXEL_TYPES
+
+    render_parser = build_parser()._subparsers._group_actions[0].choices["render"]
+    pixel_type = next(action for action in render_parser._actions if action.dest == "pixel_type")
+    assert tuple(pixel_type.choices) == PIXEL_TYPES
+
+
+@pytest.mark.parametrize(
+    "options,words",
+    [
+        (["--view", "panorama", "--frame", "maya"], ["--frame 'maya'", "compass, blender, mitsuba-y-up"]),
+        (["--view", "ground", "--frame", "blender"], ["--frame blender", "equirect"]),
+        (["--view", "panorama", "--frame", "blender", "--yaw", "30"], ["--frame blender", "--yaw"]),
+    ],
+)
+def test_render_command_refuses_a_frame_it_cannot_honour_with_one_line_and_writes_nothing(tmp_path, capsys, options, words):
+    from app.cli import main
+
+    code = main(["render", "--table-size", "tiny", *options, "-o", str(tmp_path / "x.exr")])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert all(word in lines[0] for word in words), lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("frame_name", ["blender", "unreal"])
+def test_the_directional_light_s_rotation_points_it_away_from_the_sun(tables, frame_name):
+    from atmos_warp.cameras import PANORAMA_FRAMES
+    from render.image import sun_light_description
+
+    frame = PANORAMA_FRAMES[frame_name]
+    for zenith_deg, azimuth_deg in ((30.0, 0.0), (75.0, 120.0), (60.0, 250.0)):
+        result = render_image(tables, frame.camera(16, 8), sun_zenith_rad=math.radians(zenith_deg), sun_azimuth_rad=math.radians(azimuth_deg))
+        described = sun_light_description(result.sun, result.wavelengths_nm, frame)
+        away = -np.asarray(described["direction_to_sun"])
+        if frame_name == "blender":  # a Sun lamp shines along its local -Z, rotated by Euler XYZ: R_z R_y R_x
+            a, b, c = described["blender_sun"]["rotation_euler_xyz_rad"]
+            rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+            ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+            rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
+            shines = rz @ ry @ rx @ np.array([0.0, 0.0, -1.0])
+            colour_times_strength = np.asarray(described["blender_sun"]["color"]) * described["blender_sun"]["strength_w_m2"]
+            np.testing.assert_allclose(colour_times_strength, described["irradiance_linear_srgb_w_m2"], rtol=1e-12)
+        else:  # an Unreal light shines along its forward X: (cos p cos y, cos p sin y, sin p)
+            light = described["unreal_directional_light"]
+            p, y = math.radians(light["rotation_pitch_deg"]), math.radians(light["rotation_yaw_deg"])
+            shines = np.array([math.cos(p) * math.cos(y), math.cos(p) * math.sin(y), math.sin(p)])
+            assert light["intensity_lux"] == pytest.approx(described["illuminance_lux"])
+        np.testing.assert_allclose(shines, away, atol=1e-12)
