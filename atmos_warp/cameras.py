@@ -95,6 +95,17 @@ def zenith_azimuth_from_direction(directions) -> tuple[np.ndarray, np.ndarray]:
     return zenith, azimuth
 
 
+def zenith_azimuth_deg_of_directions(directions) -> tuple[np.ndarray, np.ndarray]:
+    """`zenith_azimuth_from_direction` in degrees: view zenith (0..180) and compass azimuth (0..360)."""
+    zenith, azimuth = zenith_azimuth_from_direction(directions)
+    return np.degrees(zenith), np.degrees(azimuth)
+
+
+def direction_of_zenith_azimuth_deg(zenith_deg, azimuth_deg) -> np.ndarray:
+    """`direction_from_zenith_azimuth` of angles in degrees: the ENU unit vector(s)."""
+    return direction_from_zenith_azimuth(np.radians(zenith_deg), np.radians(azimuth_deg))
+
+
 def _normalized(vectors: np.ndarray) -> np.ndarray:
     """Vectors divided by their length (zero vectors stay zero)."""
     length = np.linalg.norm(vectors, axis=-1, keepdims=True)

@@ -65,6 +65,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from atmos_warp.cameras import direction_of_zenith_azimuth_deg, zenith_azimuth_deg_of_directions
 from atmos_warp.errors import InputFileError, OptionError
 from atmos_warp.image_reading import INTEGER_FORMATS
 
@@ -124,20 +125,6 @@ class PhotoSamples:
 
 # ----------------------------------------------------------------------------------------------
 # Geometry helpers
-
-
-def zenith_azimuth_deg_of_directions(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """View zenith (0..180) and compass azimuth (0..360) in degrees of ENU directions (..., 3)."""
-    directions = np.asarray(directions, dtype=np.float64)
-    zenith = np.degrees(np.arctan2(np.hypot(directions[..., 0], directions[..., 1]), directions[..., 2]))
-    azimuth = np.degrees(np.arctan2(directions[..., 0], directions[..., 1])) % 360.0
-    return zenith, azimuth
-
-
-def direction_of_zenith_azimuth_deg(zenith_deg: float, azimuth_deg: float) -> np.ndarray:
-    """The ENU unit vector of a zenith and compass azimuth in degrees (conventions.md)."""
-    zenith, azimuth = math.radians(zenith_deg), math.radians(azimuth_deg)
-    return np.array([math.sin(azimuth) * math.sin(zenith), math.cos(azimuth) * math.sin(zenith), math.cos(zenith)])
 
 
 def angle_from_direction_deg(directions: np.ndarray, direction: np.ndarray) -> np.ndarray:
