@@ -19,14 +19,18 @@ from atmos_warp.errors import AtmosWarpError, OptionError
 
 from . import demo, fit_command, render_command
 from .options import (
+    Parser,
     add_parameters_options,
     add_table_options,
     add_wavelengths_option,
+    check_sun_within_tables,
+    check_tables_fit,
     load_parameters,
     progress_printer,
     tables_for,
     wavelength_label,
 )
+from .outputs import check_paths, output_path
 
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -34,6 +38,7 @@ EXIT_INTERRUPTED = 130
 
 # ------------------------------------------------------------------------------ commands
 def command_params(args: argparse.Namespace) -> None:
+    check_paths({"--params": args.params}, {"-o": args.output})
     parameters = load_parameters(args)
     if args.output:
         parameters.save(args.output)
@@ -42,14 +47,20 @@ def command_params(args: argparse.Namespace) -> None:
         print(parameters.to_json())
 
 
+def is_exported_table_file(name: str) -> bool:
+    """Whether `--export-exr` writes a file of this name (render/table_export.py: TABLE[_nm...].exr/.png, manifest.json)."""
+    from atmos_warp.tables import TABLE_NAMES
+
+    return name == "manifest.json" or (name.endswith((".exr", ".png")) and name.startswith(TABLE_NAMES))
+
+
 def command_precompute(args: argparse.Namespace) -> None:
     from atmos_warp.precompute import AtmospherePrecomputation
 
+    check_paths({"--params": args.params}, {"-o": args.output}, {"--export-exr": (args.export_exr, is_exported_table_file)})
     parameters = load_parameters(args)
-    from atmos_warp.atomic_io import ensure_writable_folder
-
-    ensure_writable_folder(args.output)
-    precomputation = AtmospherePrecomputation(parameters, args.table_size, args.orders, progress=progress_printer(args.quiet))
+    sizes = check_tables_fit(args.table_size, parameters, args.orders, quiet=args.quiet)
+    precomputation = AtmospherePrecomputation(parameters, sizes, args.orders, progress=progress_printer(args.quiet))
     tables = precomputation.run().tables()
     tables.save(args.output)
     total = sum(tables.timings_s.values())
@@ -65,19 +76,21 @@ QUERY_COLUMNS = ("altitude_m", "view_zenith_deg", "sun_zenith_deg", "azimuth_deg
 
 
 def command_radiance(args: argparse.Namespace) -> None:
-    from atmos_warp.atomic_io import ensure_writable_folder
     from atmos_warp.csv_table import read_numeric_csv, write_numeric_csv
     from atmos_warp.lookups import TableLookup
 
+    check_paths({"--params": args.params, "--in": args.input, "--tables": args.tables}, {"-o": args.output})
     parameters = load_parameters(args)
     queries = read_numeric_csv(args.input, "radiance queries", QUERY_COLUMNS)
     for name, low, high in (("altitude_m", -500.0, 1e9), ("view_zenith_deg", 0.0, 180.0), ("sun_zenith_deg", 0.0, 180.0)):
         bad = np.flatnonzero((queries[name] < low) | (queries[name] > high))
         if bad.size:
             raise OptionError(
-                f"{args.input} line {bad[0] + 2}, column {name}: {queries[name][bad[0]]!r} is out of range [{low:g}, {high:g}]"
+                f"{args.input} line {bad[0] + 2}, column {name}: {float(queries[name][bad[0]]):g} is out of range [{low:g}, {high:g}]"
             )
-    ensure_writable_folder(args.output)
+    check_sun_within_tables(queries["sun_zenith_deg"], parameters, lambda index: f"{args.input} line {index + 2}, column sun_zenith_deg")
+    if not args.tables:
+        check_tables_fit(args.table_size, parameters, args.orders, quiet=args.quiet)
     tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
     radiance, transmittance = TableLookup(tables).sky_radiance(
         np.maximum(queries["altitude_m"], 0.0),
@@ -96,7 +109,7 @@ def command_radiance(args: argparse.Namespace) -> None:
 
 # ------------------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="atmos-warp",
         description="Differentiable precomputed atmospheric scattering (Bruneton & Neyret) in NVIDIA Warp.",
     )
@@ -106,15 +119,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("params", help="print (or write) atmosphere parameters as JSON")
     add_parameters_options(p)
     add_wavelengths_option(p)
-    p.add_argument("-o", "--output", type=Path, help="write to this file instead of printing")
+    p.add_argument("-o", "--output", type=output_path, help="write to this file instead of printing")
     p.set_defaults(handler=command_params)
 
     p = commands.add_parser("precompute", help="precompute the tables (.npz with a manifest)")
     add_parameters_options(p)
     add_wavelengths_option(p)
     add_table_options(p, default_size="bruneton")
-    p.add_argument("-o", "--output", type=Path, required=True, help="output .npz")
-    p.add_argument("--export-exr", type=Path, metavar="FOLDER", help="also write every table as EXR images (for engines)")
+    p.add_argument("-o", "--output", type=output_path, required=True, help="output .npz")
+    p.add_argument("--export-exr", type=output_path, metavar="FOLDER", help="also write every table as EXR images (for engines)")
     p.set_defaults(handler=command_precompute)
 
     p = commands.add_parser("radiance", help="sky radiance and transmittance for a CSV of view/sun directions")
@@ -122,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_wavelengths_option(p)
     add_table_options(p, default_size="bruneton", with_source=True)
     p.add_argument("--in", dest="input", type=Path, required=True, help=f"CSV with columns {', '.join(QUERY_COLUMNS)}")
-    p.add_argument("-o", "--output", type=Path, required=True, help="output CSV (adds L_<nm> and T_<nm>)")
+    p.add_argument("-o", "--output", type=output_path, required=True, help="output CSV (adds L_<nm> and T_<nm>)")
     p.set_defaults(handler=command_radiance)
 
     for module in (fit_command, render_command, demo):
@@ -132,11 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # --help (0) or a bad option (2, one line from argparse)
+        return int(stop.code or 0)
     try:
         args.handler(args)
     except AtmosWarpError as error:
         print(f"atmos-warp {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except MemoryError:
+        print(f"atmos-warp {args.command}: error: out of memory; give smaller sizes (--size, --table-size) "
+              "or fewer wavelengths; no partial output was left", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print(f"atmos-warp {args.command}: interrupted; no partial output was left", file=sys.stderr)

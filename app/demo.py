@@ -90,6 +90,28 @@ def residual_picture(observed: np.ndarray, model: np.ndarray, sky: np.ndarray, l
     return (np.clip(picture, 0, 1) * 255 + 0.5).astype(np.uint8), rms
 
 
+#: The files the demo writes into its folder (index.html links them).
+DEMO_FILES = (
+    "index.html", "mask.png", "fitted.json", "fitted.report.json", "fitted.convergence.png", "fitted.residual.png",
+    "photo_vs_fitted.png", "fitted_sky.exr", "fitted_sky.png", "earth_default_sky.exr", "earth_default_sky.png",
+    "planet_from_orbit.exr", "planet_from_orbit.png", "single_vs_multiple.png",
+)
+
+
+def check_demo_request(output: Path, photo: Path, table_size: str, fit_size: str, quiet: bool) -> None:
+    """Everything the demo can refuse, before its first stage: the folder, the photo, both table sizes."""
+    from atmos_warp.parameters import earth
+
+    from .options import check_tables_fit
+    from .outputs import check_paths
+
+    check_paths({"--photo": photo}, {}, {"-o": (output, lambda name: name in DEMO_FILES)})
+    if not photo.exists():
+        raise InputFileError(f"demo photo {photo} does not exist")
+    check_tables_fit(table_size, earth(), 4, "--table-size", quiet=quiet)
+    check_tables_fit(fit_size, earth(), 4, "--fit-size", requires_grad=True, quiet=True)
+
+
 def run_demo(
     output: Path,
     photo: Path = BUNDLED_PHOTO,
@@ -105,17 +127,15 @@ def run_demo(
     from render.image import render_image, render_single_vs_multiple, write_render
     from atmos_warp.image_io import auto_exposure, read_image, tonemap_to_srgb8, write_png
 
-    from atmos_warp.atomic_io import ensure_writable_folder, write_text_atomic
+    from atmos_warp.atomic_io import write_text_atomic
     from atmos_warp.cache import cached_tables
     from atmos_warp.parameters import earth
     from atmos_warp.precompute import print_progress
 
     watch = Stopwatch(quiet)
     output = Path(output)
-    ensure_writable_folder(output / "index.html")
+    check_demo_request(output, Path(photo), table_size, fit_size, quiet)
     progress = None if quiet else print_progress
-    if not Path(photo).exists():
-        raise InputFileError(f"demo photo {photo} does not exist")
 
     with watch.stage("mask the sky and draw samples"):
         image = read_image(photo)
@@ -275,8 +295,10 @@ def command_demo(args: argparse.Namespace) -> None:
 
 
 def add_subcommands(commands) -> None:
+    from .outputs import output_path
+
     p = commands.add_parser("demo", help="the whole product on the bundled sunset photo: mask, fit, tables, pictures, report")
-    p.add_argument("-o", "--output", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    p.add_argument("-o", "--output", type=output_path, default=Path("out/demo"), help="output folder (default out/demo)")
     p.add_argument("--photo", type=Path, default=BUNDLED_PHOTO, help="an equirectangular sky photo (default: the bundled one)")
     p.add_argument("--table-size", default="bruneton", help="table sizes of the pictures (default bruneton)")
     p.add_argument("--fit-size", default="small", help="table sizes during the fit (default small)")

@@ -10,11 +10,14 @@ import json
 import sys
 from pathlib import Path
 
-from atmos_warp.errors import OptionError
+from atmos_warp.errors import AtmosWarpError, OptionError
 
 from fit.plausibility import PRIORS
 from fit.quantities import DEFAULT_FREE as FREE_QUANTITIES
 from fit.quantities import QUANTITIES
+
+from .options import ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, MAX_STEPS, SAMPLES_PER_PHOTO, check_sun_within_tables, check_tables_fit
+from .outputs import check_paths, output_path
 
 DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
 
@@ -25,6 +28,27 @@ def _parse_pixel(text: str) -> tuple[float, float]:
     except ValueError:
         raise OptionError(f"--sun-pixel {text!r}: expected COL,ROW (pixels from the top-left corner)") from None
     return col, row
+
+
+#: fit/photo.py's argument names and the options that set them, for its messages at the command line.
+PHOTO_ARGUMENT_OPTIONS = {
+    "sun_zenith_deg/sun_azimuth_deg": "--sun-zenith/--sun-azimuth",
+    "time/lat/lon": "--time/--lat/--lon",
+    "sun_pixel": "--sun-pixel",
+    "sun_zenith_deg": "--sun-zenith",
+    "sun_azimuth_deg": "--sun-azimuth",
+    "heading_deg": "--heading",
+    "time, lat and lon": "--time, --lat and --lon",
+    "user mask": "--mask",
+}
+
+
+def in_option_names(message: str) -> str:
+    """A message of fit/photo.py with its argument names replaced by the CLI's option names."""
+    import re
+
+    pattern = re.compile("|".join(re.escape(name) for name in sorted(PHOTO_ARGUMENT_OPTIONS, key=len, reverse=True)))
+    return pattern.sub(lambda match: PHOTO_ARGUMENT_OPTIONS[match.group(0)], message)
 
 
 def _per_photo(values: list | None, name: str, n_photos: int) -> list:
@@ -50,65 +74,79 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
     times = _per_photo(args.time, "--time", n)
     masks = _per_photo(args.mask, "--mask", n)
     results = []
-    for index, path in enumerate(args.photo):
-        image = read_image(path)
-        height, width = image.rgb.shape[:2]
-        camera = Camera(args.camera, width, height, fov_deg=args.fov, yaw_deg=args.yaw, pitch_deg=args.pitch, roll_deg=args.roll)
-        result = photo_to_samples(
-            image,
-            camera,
-            sun_pixel=_parse_pixel(pixels[index]) if pixels[index] else None,
-            sun_zenith_deg=zeniths[index],
-            sun_azimuth_deg=azimuths[index],
-            time=times[index],
-            lat=args.lat,
-            lon=args.lon,
-            heading_deg=args.heading,
-            user_mask=masks[index],
-            n_samples=args.samples_per_photo,
-            altitude_m=args.altitude_m,
-            group=index,
-            photo_name=str(path),
-        )
-        print(
-            f"[atmos-warp] {path}: sun at zenith {result.sun_zenith_deg:.2f} deg ({result.sun_source}); "
-            f"{int(result.sky_mask.sum())} sky pixels, {len(result.samples)} samples; masked: "
-            + ", ".join(f"{reason} {count}" for reason, count in result.reasons.items() if count),
-            file=sys.stderr,
-        )
-        results.append((result, image, camera))
+    try:
+        for index, path in enumerate(args.photo):
+            image = read_image(path)
+            height, width = image.rgb.shape[:2]
+            camera = Camera(args.camera, width, height, fov_deg=args.fov, yaw_deg=args.yaw, pitch_deg=args.pitch, roll_deg=args.roll)
+            result = photo_to_samples(
+                image,
+                camera,
+                sun_pixel=_parse_pixel(pixels[index]) if pixels[index] else None,
+                sun_zenith_deg=zeniths[index],
+                sun_azimuth_deg=azimuths[index],
+                time=times[index],
+                lat=args.lat,
+                lon=args.lon,
+                heading_deg=args.heading,
+                user_mask=masks[index],
+                n_samples=args.samples_per_photo,
+                altitude_m=args.altitude_m,
+                group=index,
+                photo_name=str(path),
+            )
+            print(
+                f"[atmos-warp] {path}: sun at zenith {result.sun_zenith_deg:.2f} deg ({result.sun_source}); "
+                f"{int(result.sky_mask.sum())} sky pixels, {len(result.samples)} samples; masked: "
+                + ", ".join(f"{reason} {count}" for reason, count in result.reasons.items() if count),
+                file=sys.stderr,
+            )
+            results.append((result, image, camera))
+    except AtmosWarpError as error:  # fit/photo.py names its arguments; the user gave options
+        raise type(error)(in_option_names(str(error))) from None
     return concatenate([r[0].samples for r in results]), results
 
 
+def photo_mask_paths(output: Path, n_photos: int) -> list[Path]:
+    """FITTED.mask.png, or FITTED.mask<i>.png for several photos."""
+    return [output.with_name(f"{output.stem}.mask{index if n_photos > 1 else ''}.png") for index in range(n_photos)]
+
+
 def write_photo_masks(output: Path, photos: list) -> list[Path]:
-    """FITTED.mask.png (FITTED.mask<i>.png for several photos): written with the fit's outputs, never before."""
+    """The photos' sky masks (`photo_mask_paths`): written with the fit's outputs, never before."""
     from fit.photo import save_mask_png
 
-    paths = []
-    for index, (result, image, _) in enumerate(photos):
-        path = output.with_name(f"{output.stem}.mask{index if len(photos) > 1 else ''}.png")
+    paths = photo_mask_paths(output, len(photos))
+    for path, (result, image, _) in zip(paths, photos):
         save_mask_png(path, result, image.rgb)
-        paths.append(path)
     return paths
 
 
-def _check_sun_within_tables(samples, parameters) -> None:
-    """The tables cover sun zenith angles up to acos(mu_s_min); a fit cannot use samples beyond."""
-    import math
+def fit_inputs(args: argparse.Namespace) -> dict:
+    """Every file a fit or a validation reads, by option (for app/outputs.py)."""
+    inputs = {"SAMPLES.csv": args.samples, "--photo": args.photo, "--mask": getattr(args, "mask", None)}
+    if getattr(args, "params", None) is not None:
+        inputs["--params"] = args.params
+    prior = getattr(args, "prior", None)
+    if prior not in (None, "earth", "none"):
+        inputs["--prior"] = prior
+    return inputs
 
-    import numpy as np
 
-    limit = math.degrees(math.acos(parameters.mu_s_min))
-    beyond = np.flatnonzero(np.asarray(samples.sun_zenith_deg) > limit)
-    if beyond.size:
-        raise OptionError(
-            f"sample {beyond[0]}: sun_zenith_deg = {samples.sun_zenith_deg[beyond[0]]:g} is below mu_s_min; "
-            f"valid range is [0, {limit:.2f}] (acos(mu_s_min) of the parameters)"
-        )
+def fit_output_files(output: Path, n_photos: int) -> dict[str, Path]:
+    """Every file `fit -o FITTED.json` writes, labelled for the errors of app/outputs.py."""
+    from fit.report import output_paths
+
+    files = {"-o" if name == "parameters" else f"-o's {name}": path for name, path in output_paths(output).items()}
+    files.update({f"-o's mask": path for path in photo_mask_paths(output, n_photos)})
+    return files
+
+
+def _sample_location(index: int) -> str:
+    return f"sample {index}"
 
 
 def command_fit(args: argparse.Namespace) -> None:
-    from atmos_warp.atomic_io import ensure_writable_folder
     from .options import load_parameters
     from atmos_warp.parameters import AtmosphereParameters
 
@@ -119,7 +157,9 @@ def command_fit(args: argparse.Namespace) -> None:
     if not args.evaluate and args.output is None:
         raise OptionError("-o FITTED.json is required (or --evaluate to print the loss and gradient)")
     if args.output is not None:
-        ensure_writable_folder(args.output)
+        if args.output.suffix.lower() != ".json":
+            raise OptionError(f"-o {args.output}: give a .json path (the report and plots go beside it)")
+        check_paths(fit_inputs(args), fit_output_files(args.output, len(args.photo or [])))
     quantities = args.engine == "quantities"
     if quantities:
         from fit.quantities import load_prior, parse_free
@@ -150,7 +190,13 @@ def command_fit(args: argparse.Namespace) -> None:
         initial: AtmosphereParameters = earth(samples.wavelengths_nm)
     else:
         initial = load_parameters(args)
-    _check_sun_within_tables(samples, initial)
+    check_sun_within_tables(samples.sun_zenith_deg, initial, _sample_location)
+    requires_grad = not args.evaluate or not quantities
+    if quantities:
+        check_tables_fit(args.table_size or "bruneton", initial, args.orders, "--table-size", requires_grad, args.quiet)
+        check_tables_fit(args.coarse_size, initial, args.orders, "--coarse-size", requires_grad, True)
+    else:
+        check_tables_fit(args.table_size or "small", initial, args.orders, "--table-size", requires_grad, args.quiet)
     if quantities:
         _fit_quantities(args, samples, photos, initial, free, prior, relative)
     else:
@@ -176,6 +222,11 @@ def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
 
     result = fit_atmosphere(samples, initial, free, relative, sizes=sizes, orders=args.orders, max_steps=args.max_steps or 100,
                             progress=progress, white_balance=args.white_balance, prior=prior)
+    if result.undetermined:  # no answer to write: the data say nothing about these parameters
+        print(f"atmos-warp fit: not determined: {', '.join(result.undetermined)} have no effect on the samples "
+              "(the gradient and the Gauss-Newton matrix are zero for them); fix them (fewer --free) or give samples "
+              "they affect; nothing was written", file=sys.stderr)
+        raise SystemExit(3)
     written = write_fit_outputs(args.output, result, samples, photo=photos or None)
     written = {**written, **{f"mask{index}": path for index, path in enumerate(write_photo_masks(args.output, photos))}}
     print(
@@ -209,6 +260,9 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
             except ValueError:
                 raise OptionError(f"--holdout-group {args.holdout_group!r}: give group numbers, N or N,M,...") from None
         fitted_samples, heldout = split_holdout(samples, groups, args.holdout_fraction)
+    from fit.identifiability import check_enough_values
+
+    check_enough_values(fitted_samples, len(free), relative, args.white_balance, free)
     options = dict(relative=relative, white_balance=args.white_balance, prior=prior, coarse_sizes=args.coarse_size,
                    reference_sizes=args.table_size or "bruneton", orders=args.orders)
     if args.evaluate:
@@ -256,7 +310,7 @@ def evaluate_objective(samples, initial, free, precision: str = "float32", **opt
 
 def command_validate(args) -> None:
     """`atmos-warp validate`: fit.validate.predict on other samples; VALIDATION.json and VALIDATION.png (observed against predicted along view zenith)."""
-    from atmos_warp.atomic_io import ensure_writable_folder, write_text_atomic
+    from atmos_warp.atomic_io import write_text_atomic
     from atmos_warp.parameters import AtmosphereParameters
 
     import numpy as np
@@ -271,7 +325,7 @@ def command_validate(args) -> None:
     output = Path(args.output)
     if output.suffix.lower() != ".json":
         raise OptionError(f"-o {output}: give a .json path (the plot goes beside it as .png)")
-    ensure_writable_folder(output)
+    check_paths({"FITTED.json": args.fitted, **fit_inputs(args)}, {"-o": output, "-o's plot": output.with_suffix(".png")})
     parameters = AtmosphereParameters.load(args.fitted)
     relative = args.relative or bool(args.photo)
     if args.photo:
@@ -280,6 +334,8 @@ def command_validate(args) -> None:
         from fit.samples import concatenate, read_samples_csv
 
         samples = concatenate([read_samples_csv(path, group=index) for index, path in enumerate(args.samples)])
+    check_sun_within_tables(samples.sun_zenith_deg, parameters, _sample_location)
+    check_tables_fit(args.table_size, parameters, args.orders, "--table-size", quiet=args.quiet)
     result = predict(parameters, samples, relative=relative, white_balance=args.white_balance, sizes=args.table_size, orders=args.orders)
     import matplotlib.pyplot as plt
 
@@ -313,12 +369,13 @@ def _add_photo_options(p) -> None:
     p.add_argument("--sun-zenith", action="append", type=float, help="sun zenith in degrees (per photo)")
     p.add_argument("--sun-azimuth", action="append", type=float, help="sun azimuth in the camera's world frame, degrees (per photo)")
     p.add_argument("--time", action="append", help="ISO 8601 time with UTC offset (per photo), with --lat, --lon, --heading")
-    p.add_argument("--lat", type=float, help="latitude in degrees")
-    p.add_argument("--lon", type=float, help="longitude in degrees (east positive)")
+    p.add_argument("--lat", type=LATITUDE_DEG, help=LATITUDE_DEG.help("latitude"))
+    p.add_argument("--lon", type=LONGITUDE_DEG, help=LONGITUDE_DEG.help("longitude (east positive)"))
     p.add_argument("--heading", type=float, help="compass heading of the camera's zero azimuth / forward axis")
     p.add_argument("--mask", action="append", help="user mask image (white = sky), per photo")
-    p.add_argument("--altitude-m", type=float, default=0.0, help="observer altitude in m (photos)")
-    p.add_argument("--samples-per-photo", type=int, default=500, help="sky samples drawn from each photo (default 500)")
+    p.add_argument("--altitude-m", type=ALTITUDE_M, default=0.0, help=ALTITUDE_M.help("observer altitude (photos; default 0)"))
+    p.add_argument("--samples-per-photo", type=SAMPLES_PER_PHOTO, default=500,
+                   help=SAMPLES_PER_PHOTO.help("sky samples drawn from each photo (default 500)"))
 
 
 def add_subcommands(commands) -> None:
@@ -343,9 +400,9 @@ def add_subcommands(commands) -> None:
     p.add_argument("--holdout-group", help="fit without these groups (photos or scans: N or N,M,...) and report the error on them")
     p.add_argument("--holdout-fraction", type=float, help="fit without a random fraction of each group's samples and report the error on them")
     p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
-    p.add_argument("--max-steps", type=int, help="bfgs: optimizer steps at most (default 100); quantities: per solve (default 30)")
+    p.add_argument("--max-steps", type=MAX_STEPS, help=MAX_STEPS.help("bfgs: optimizer steps at most (default 100); quantities: per solve (default 30)"))
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")
-    p.add_argument("-o", "--output", type=Path, help="FITTED.json (report and plots beside it)")
+    p.add_argument("-o", "--output", type=output_path, help="FITTED.json (report and plots beside it)")
     p.set_defaults(handler=command_fit)
 
     v = commands.add_parser("validate", help="the error of a fitted atmosphere on sky samples (CSV) or photos it was not fitted to")
@@ -356,5 +413,5 @@ def add_subcommands(commands) -> None:
     _add_photo_options(v)
     v.add_argument("--table-size", default="bruneton", help="tables of the prediction (default bruneton)")
     v.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
-    v.add_argument("-o", "--output", type=Path, required=True, help="VALIDATION.json (the plot beside it)")
+    v.add_argument("-o", "--output", type=output_path, required=True, help="VALIDATION.json (the plot beside it)")
     v.set_defaults(handler=command_validate)

@@ -7,10 +7,72 @@ spells and checks them alike.
 from __future__ import annotations
 
 import argparse
+import math
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
-from atmos_warp.errors import OptionError
+from atmos_warp.errors import AtmosWarpError, InputFileError, OptionError
 from atmos_warp.parameters import PRESETS, AtmosphereParameters, earth, preset
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but a value such as `-1e3` or `-100` after an option is a number, not an option.
+
+    argparse takes `-1e3` for an option (its test for negative numbers knows no exponents) and
+    says "expected one argument"; no option of ours starts with a digit, so every `-<digit>`,
+    `-.<digit>` word is a value. (Subcommand parsers are made of the same class.)
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+
+def _short(value: float) -> str:
+    """1e9 rather than 1e+09, -1000 rather than -1000.0."""
+    return f"{value:g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
+
+
+@dataclass(frozen=True)
+class OptionRange:
+    """The one valid range of a numeric option: used as its argparse type, in its help and in its errors."""
+
+    option: str
+    low: float
+    high: float
+    unit: str
+    integer: bool = False
+
+    @property
+    def text(self) -> str:
+        return f"[{_short(self.low)}, {_short(self.high)}]" + (f" {self.unit}" if self.unit else "")
+
+    def __call__(self, text: str) -> float | int:
+        """argparse type: the value, or an ArgumentTypeError naming the value and the range."""
+        try:
+            value = int(text) if self.integer else float(text)
+        except ValueError:
+            kind = "a whole number" if self.integer else "a number"
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}; valid range is {self.text}") from None
+        self.check(value)
+        return value
+
+    def check(self, value) -> None:
+        if not (math.isfinite(value) and self.low <= value <= self.high):
+            raise argparse.ArgumentTypeError(f"{_short(value)} is out of range; valid range is {self.text}")
+
+    def help(self, text: str) -> str:
+        return f"{text}; {self.text}"
+
+
+#: The ranges of the numeric options, one per option, for every command that has it.
+ALTITUDE_M = OptionRange("--altitude-m", 0.0, 1e9, "m")
+SUN_ZENITH_DEG = OptionRange("--sun-zenith", 0.0, 180.0, "degrees")
+LATITUDE_DEG = OptionRange("--lat", -90.0, 90.0, "degrees")
+LONGITUDE_DEG = OptionRange("--lon", -180.0, 180.0, "degrees")
+SAMPLES_PER_PHOTO = OptionRange("--samples-per-photo", 1, 1_000_000, "", integer=True)
+MAX_STEPS = OptionRange("--max-steps", 1, 100_000, "", integer=True)
 
 
 def add_parameters_options(parser: argparse.ArgumentParser, required: bool = False) -> None:
@@ -91,7 +153,12 @@ def tables_for(parameters: AtmosphereParameters, tables_path, sizes, orders: int
     from atmos_warp.tables import AtmosphereTables
 
     if tables_path:
-        tables = AtmosphereTables.load(tables_path)
+        try:
+            tables = AtmosphereTables.load(tables_path)
+        except AtmosWarpError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as error:  # a crafted or damaged manifest
+            raise InputFileError(f"--tables {tables_path}: its manifest is not an atmos-warp manifest ({type(error).__name__}: {error})") from None
         if tables.parameters != parameters:
             raise OptionError(f"--tables {tables_path} were computed for other parameters than --params; recompute them")
         if tables.orders != orders:
@@ -102,3 +169,70 @@ def tables_for(parameters: AtmosphereParameters, tables_path, sizes, orders: int
 
         return precompute_tables(parameters, sizes, orders, progress=progress_printer(quiet))
     return cached_tables(parameters, sizes, orders, progress=progress_printer(quiet))
+
+
+#: Precomputations estimated to take longer than this print their estimate first.
+LONG_RUN_S = 60.0
+
+
+def check_tables_fit(spec, parameters: AtmosphereParameters, orders: int, option: str = "--size",
+                     requires_grad: bool = False, quiet: bool = False):
+    """The TableSizes of `spec`, refused before any work if they or `orders` are invalid or cannot fit in memory.
+
+    Prints the estimated time and memory (atmos_warp/resources.py) when the precompute is long.
+    """
+    from atmos_warp.precompute import MAX_ORDERS
+    from atmos_warp.resources import available_memory_bytes, format_bytes, format_seconds, table_memory_bytes, table_seconds
+    from atmos_warp.tables import table_sizes
+
+    if not 1 <= orders <= MAX_ORDERS:
+        raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
+    try:
+        sizes = table_sizes(spec)
+    except OptionError as error:  # atmos_warp/tables.py names --size; this command's option may be another
+        message = str(error)
+        raise OptionError(option + message[len("--size"):] if message.startswith("--size") else message) from None
+    needed = table_memory_bytes(sizes, parameters.n_wavelengths, orders, requires_grad)
+    available = available_memory_bytes()
+    if available is not None and needed > available:
+        raise OptionError(
+            f"{option} {spec}: these tables need about {format_bytes(needed)} of memory to precompute "
+            f"({parameters.n_wavelengths} wavelengths, {orders} orders); {format_bytes(available)} is available; give smaller sizes"
+        )
+    seconds = table_seconds(sizes, parameters.n_wavelengths, orders)
+    if seconds > LONG_RUN_S and not quiet:
+        import sys
+
+        print(f"[atmos-warp] {option} {spec}: precomputing takes about {format_seconds(seconds)} and "
+              f"{format_bytes(needed)} of memory here (if not cached)", file=sys.stderr, flush=True)
+    return sizes
+
+
+def check_image_fits(width: int, height: int, parameters: AtmosphereParameters, option: str = "--size") -> None:
+    """Refuse an image size whose render cannot fit in the memory this process has, with the figure."""
+    from atmos_warp.resources import available_memory_bytes, format_bytes, image_memory_bytes
+
+    needed = image_memory_bytes(width, height, parameters.n_wavelengths)
+    available = available_memory_bytes()
+    if available is not None and needed > available:
+        raise OptionError(
+            f"{option} {width}x{height}: rendering it needs about {format_bytes(needed)} of memory; "
+            f"{format_bytes(available)} is available; give a smaller size"
+        )
+
+
+def check_sun_within_tables(sun_zenith_deg, parameters: AtmosphereParameters, where) -> None:
+    """The one rule for sun zenith angles looked up in the tables: [0, acos(mu_s_min)] (Bruneton's tables stop there).
+
+    `where(index)` names the offending sample or line in the error.
+    """
+    import numpy as np
+
+    limit = math.degrees(math.acos(parameters.mu_s_min))
+    zeniths = np.asarray(sun_zenith_deg, dtype=float)
+    beyond = np.flatnonzero(zeniths > limit)
+    if beyond.size:
+        raise OptionError(
+            f"{where(int(beyond[0]))}: sun_zenith_deg = {float(zeniths[beyond[0]]):g} is below mu_s_min; "
+            f"valid range is [0, {limit:.2f}] (acos(mu_s_min) of the parameters)"
+        )

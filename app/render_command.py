@@ -62,21 +62,22 @@ def sun_from_options(args: argparse.Namespace, default_zenith_deg: float) -> tup
     zenith = default_zenith_deg if args.sun_zenith is None else args.sun_zenith
     azimuth = 180.0 if args.sun_azimuth is None else args.sun_azimuth
     if not 0.0 <= zenith <= 180.0:
-        raise OptionError(f"--sun-zenith {zenith!r} is out of range [0, 180] degrees")
+        raise OptionError(f"--sun-zenith {float(zenith):g} is out of range [0, 180] degrees")
     if not math.isfinite(azimuth):
-        raise OptionError(f"--sun-azimuth {azimuth!r} is not a finite number of degrees")
+        raise OptionError(f"--sun-azimuth {float(azimuth):g} is not a finite number of degrees")
     return zenith, azimuth
 
 
 def command_render(args: argparse.Namespace) -> None:
-    from atmos_warp.atomic_io import ensure_writable_folder
-    from .options import load_parameters, tables_for
+    from .options import check_image_fits, check_tables_fit, load_parameters, tables_for
+    from .outputs import check_paths
 
     from atmos_warp.cameras import Camera
     from render.image import render_image, write_render
 
     if args.output.suffix.lower() != ".exr":
         raise OptionError(f"-o {args.output}: the output is an OpenEXR file and must end in .exr (a PNG is written beside it)")
+    check_paths({"--params": args.params, "--tables": args.tables}, {"-o": args.output, "-o's PNG": args.output.with_suffix(".png")})
     view = VIEWS[args.view]
     width, height = parse_image_size(args.size) if args.size else ((1024, 512) if view.camera == "equirect" else (960, 540))
     sun_zenith_deg, sun_azimuth_deg = sun_from_options(args, view.sun_zenith_deg)
@@ -86,8 +87,10 @@ def command_render(args: argparse.Namespace) -> None:
     pitch = args.pitch if args.pitch is not None else (0.0 if camera_model == "equirect" else view.pitch_deg)
     camera = Camera(camera_model, width, height, fov_deg=fov, yaw_deg=yaw % 360.0, pitch_deg=pitch, roll_deg=args.roll)
     parameters = load_parameters(args)
-    ensure_writable_folder(args.output)
+    check_image_fits(width, height, parameters)
     orders = 1 if args.single_scattering else args.orders
+    if not args.tables:
+        check_tables_fit(args.table_size, parameters, orders, "--table-size", quiet=args.quiet)
     tables = tables_for(parameters, args.tables, args.table_size, orders, args.no_cache, args.quiet)
     position = None
     altitude = args.altitude_m if args.altitude_m is not None else view.altitude_m
@@ -95,8 +98,6 @@ def command_render(args: argparse.Namespace) -> None:
         distance = view.distance_from_centre_in_radii * parameters.bottom_radius_m
         position = np.array([0.0, 0.0, distance - parameters.bottom_radius_m])
         altitude = 0.0
-    elif altitude < 0:
-        raise OptionError(f"--altitude-m {altitude!r} is below the ground; valid range is [0, 1e9]")
     result = render_image(
         tables,
         camera,
@@ -115,16 +116,19 @@ def preview_tables(tables) -> dict[str, np.ndarray]:
 
 
 def command_preview(args: argparse.Namespace) -> None:
-    from .options import load_parameters, tables_for
+    from .options import check_image_fits, check_tables_fit, load_parameters, tables_for
+    from .outputs import check_paths
 
+    if args.offscreen and (args.output is None or args.output.suffix.lower() != ".png"):
+        raise OptionError("--offscreen needs -o FRAME.png")
+    check_paths({"--params": args.params, "--tables": args.tables}, {"-o": args.output if args.offscreen else None})
     parameters = load_parameters(args)
+    if args.offscreen:
+        check_image_fits(*parse_image_size(args.frame_size), parameters, "--frame-size")
+    if not args.tables:
+        check_tables_fit(args.table_size, parameters, args.orders, "--table-size", quiet=args.quiet)
     tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
     if args.offscreen:
-        if args.output is None or args.output.suffix.lower() != ".png":
-            raise OptionError("--offscreen needs -o FRAME.png")
-        from atmos_warp.atomic_io import ensure_writable_folder
-
-        ensure_writable_folder(args.output)
         from atmos_warp.image_io import write_png
         from render.preview import render_preview_frame
 
@@ -165,7 +169,8 @@ def command_preview(args: argparse.Namespace) -> None:
 
 
 def add_subcommands(commands) -> None:
-    from .options import add_parameters_options, add_table_options, add_wavelengths_option
+    from .options import ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, SUN_ZENITH_DEG, add_parameters_options, add_table_options, add_wavelengths_option
+    from .outputs import output_path
 
     p = commands.add_parser("render", help="render an HDR image (EXR + PNG) of the sky or the planet")
     add_parameters_options(p)
@@ -177,24 +182,24 @@ def add_subcommands(commands) -> None:
     p.add_argument("--yaw", type=float, help="camera heading, degrees clockwise from north (default: from the view and the sun)")
     p.add_argument("--pitch", type=float, help="camera elevation in degrees")
     p.add_argument("--roll", type=float, default=0.0, help="camera roll in degrees")
-    p.add_argument("--altitude-m", type=float, help="camera altitude above the ground in m")
-    p.add_argument("--sun-zenith", type=float, help="sun zenith angle in degrees")
+    p.add_argument("--altitude-m", type=ALTITUDE_M, help=ALTITUDE_M.help("camera altitude above the ground"))
+    p.add_argument("--sun-zenith", type=SUN_ZENITH_DEG, help=SUN_ZENITH_DEG.help("sun zenith angle"))
     p.add_argument("--sun-azimuth", type=float, help="sun compass azimuth in degrees (default 180, south)")
     p.add_argument("--time", help="ISO 8601 time with UTC offset, e.g. 2013-09-24T13:10:00-04:00 (with --lat, --lon)")
-    p.add_argument("--lat", type=float, help="latitude in degrees")
-    p.add_argument("--lon", type=float, help="longitude in degrees (east positive)")
+    p.add_argument("--lat", type=LATITUDE_DEG, help=LATITUDE_DEG.help("latitude"))
+    p.add_argument("--lon", type=LONGITUDE_DEG, help=LONGITUDE_DEG.help("longitude (east positive)"))
     p.add_argument("--ground", choices=("albedo", "water"), help="ground model (default: from the view)")
     p.add_argument("--size", help="image size WIDTHxHEIGHT (default 960x540, panoramas 1024x512)")
     p.add_argument("--exposure", type=float, help="exposure of the PNG preview (default: automatic, stated in the header)")
     p.add_argument("--single-scattering", action="store_true", help="single scattering only (tables with 1 order)")
-    p.add_argument("-o", "--output", type=Path, required=True, help="output .exr (PNG beside it)")
+    p.add_argument("-o", "--output", type=output_path, required=True, help="output .exr (PNG beside it)")
     p.set_defaults(handler=command_render)
 
     p = commands.add_parser("preview", help="realtime pyrender preview (window, or --offscreen to a PNG)")
     add_parameters_options(p)
     add_wavelengths_option(p)
     add_table_options(p, default_size="bruneton", size_option="--table-size", with_source=True)
-    p.add_argument("--sun-zenith", type=float, default=80.0, help="sun zenith angle in degrees (default 80)")
+    p.add_argument("--sun-zenith", type=SUN_ZENITH_DEG, default=80.0, help=SUN_ZENITH_DEG.help("sun zenith angle (default 80)"))
     p.add_argument("--offscreen", action="store_true", help="render one frame without a window (EGL)")
     p.add_argument("--frame-size", default="800x600", help="offscreen frame size WIDTHxHEIGHT")
     p.add_argument(
@@ -202,5 +207,5 @@ def add_subcommands(commands) -> None:
         type=float,
         help="shade at this fraction of the resolution and upscale (0 < s <= 1; window default 0.5, offscreen 1)",
     )
-    p.add_argument("-o", "--output", type=Path, help="with --offscreen: the PNG")
+    p.add_argument("-o", "--output", type=output_path, help="with --offscreen: the PNG")
     p.set_defaults(handler=command_preview)

@@ -239,17 +239,9 @@ class AtmosphereParameters:
 
     @staticmethod
     def load(path: str | os.PathLike) -> "AtmosphereParameters":
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise InputFileError(f"parameters file {path} does not exist") from None
-        except (OSError, UnicodeDecodeError) as error:
-            raise InputFileError(f"parameters file {path} cannot be read: {error}") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise InputFileError(f"parameters file {path} is not valid JSON: {error.msg} at line {error.lineno}") from None
+        from .json_input import read_json_file
+
+        data = read_json_file(path, "parameters file")
         return AtmosphereParameters.from_dict(data, source=str(path))
 
 

@@ -39,6 +39,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from atmos_warp.errors import InputFileError, OptionError
+from atmos_warp.json_input import parse_json_text
 from atmos_warp.parameters import AtmosphereParameters, earth
 
 
@@ -337,7 +338,7 @@ def load_prior(spec: str | None) -> Prior:
 
 def load_prior_file(path: Path) -> Prior:
     try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))
+        data = parse_json_text(path.read_text(encoding="utf-8-sig"), f"--prior {path}")
     except FileNotFoundError:
         raise InputFileError(f"--prior {path}: no such file (give earth, none or a JSON file of ranges)") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:

@@ -44,6 +44,8 @@ REQUIRED_COLUMNS = ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg")
 RGB_CHANNELS = ("R", "G", "B")
 #: Angle columns and their valid range in degrees.
 ANGLE_RANGES_DEG = {"view_zenith_deg": (0.0, 180.0), "sun_zenith_deg": (0.0, 180.0)}
+#: Group numbers are whole numbers in [0, MAX_GROUP] (an int32: they index photos and scans).
+MAX_GROUP = 2**31 - 1
 
 _SPECTRAL_CHANNEL = re.compile(r"^L_(\d+(?:\.\d+)?)$")
 
@@ -128,6 +130,9 @@ class SkySamples:
             raise OptionError(f"sky sample field group has shape {group.shape}; expected ({count},)")
         if group.size and not np.all(np.equal(np.mod(group.astype(np.float64), 1.0), 0.0)):
             raise OptionError("sky sample field group must hold whole numbers")
+        too_large = np.flatnonzero(group.astype(np.float64) > MAX_GROUP)
+        if too_large.size:  # (before the conversion to int64, which would wrap it)
+            raise OptionError(f"sky sample field group[{too_large[0]}] is {float(group[too_large[0]]):g}; valid range is [0, {MAX_GROUP}]")
         group = group.astype(np.int64)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "group", group)
@@ -366,8 +371,8 @@ def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
         if "group" in position:
             text = row[position["group"]].strip()
             value = _number_in_cell(path, line, "group", text)
-            if value < 0 or not float(value).is_integer():
-                raise InputFileError(f"{path} line {line}, column group: {text} is not a whole number >= 0")
+            if not (0 <= value <= MAX_GROUP and float(value).is_integer()):
+                raise InputFileError(f"{path} line {line}, column group: {text} is not a whole number in [0, {MAX_GROUP}]")
             groups.append(int(value))
         else:
             groups.append(int(group))

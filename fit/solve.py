@@ -79,6 +79,7 @@ import optimistix as optx
 from atmos_warp.errors import OptionError
 from atmos_warp.parameters import PER_WAVELENGTH_KEYS, AtmosphereParameters
 
+from .identifiability import check_enough_values, undetermined_parameters
 from .plausibility import PRIOR_COST
 from .model import (
     DEFAULT_FREE,
@@ -166,6 +167,9 @@ class FitResult:
     timings_s: dict[str, float] = dataclasses.field(default_factory=dict)
     evaluations: dict[str, int] = dataclasses.field(default_factory=dict)
     prior: str = "none"
+    #: Free parameters (solver coordinates) the data do not determine (fit/identifiability.py):
+    #: when there are any, the fit stops before its final stage and `converged` is False.
+    undetermined: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass
@@ -647,6 +651,7 @@ def fit_atmosphere(
         precision=precision, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
         observations=observations, prior=prior,
     )
+    check_enough_values(samples, model.theta_size, model.relative, model.white_balance, [p.name for p in parsed])
     use_coarse = coarse_sizes is not None and _size_name(coarse_sizes) != _size_name(sizes)
     coarse = model.at_sizes(coarse_sizes) if use_coarse else None
     timings: dict[str, float] = {}
@@ -689,7 +694,9 @@ def fit_atmosphere(
     fine_loss = jax.jit(model.loss)
     residual_count = int(observations.usable.sum())
     correction_losses: list[float] = []
-    if coarse is not None:
+    # Parameters without effect on the data stop the fit here: no solver step can mean anything.
+    undetermined = _undetermined(model, theta0, hessian, initial_summary.loss, residual_count) if coarse is not None else []
+    if coarse is not None and not undetermined:
         # Stage 1: rounds of BFGS on the coarse tables corrected by the fine/coarse radiance
         # ratio at the current point (module text), while the fine loss falls.
         tic = time.perf_counter()
@@ -735,6 +742,8 @@ def fit_atmosphere(
     timings["final_preconditioner_s"] = time.perf_counter() - tic
     # (Preconditioning with BFGS's Hessian from the rounds instead was tried: no fewer steps.)
     certificate = hessian = 2.0 * curvature_information / model.loss_normalisation
+    if not undetermined:
+        undetermined = _undetermined(model, theta_start, hessian, float(fine_loss(jnp.asarray(theta_start))), residual_count)
     tic = time.perf_counter()
     # With a prior, the Gauss-Newton matrix of the data lacks the prior's curvature where the
     # prior holds a parameter at its range (measured: it then predicts a drop the line search
@@ -742,7 +751,12 @@ def fit_atmosphere(
     final_stage = _BFGSStage(lambda theta, extra: model.loss(theta), rtol, atol, f"final ({_size_name(sizes)})",
                              STATIONARY_RTOL, _explainer(model), residual_count, chi2_tolerance, MAX_CONSECUTIVE_REJECTIONS,
                              certify_with_preconditioner=model.prior == "none", pinned=model.transform.pinned_at_bounds)
-    final = final_stage.run(theta_start, None, hessian, max_steps, reporter("final"), certificate)
+    if undetermined:
+        final = _StageResult(theta_start, float("nan"), 0, False,
+                             f"not determined: {', '.join(undetermined)} have no effect on the data (the Gauss-Newton matrix "
+                             "and the gradient are zero for them); the fit stopped before its final stage", [])
+    else:
+        final = final_stage.run(theta_start, None, hessian, max_steps, reporter("final"), certificate)
     timings["final_stage_s"] = time.perf_counter() - tic
     messages.append(final.message)
     theta = final.theta if np.all(np.isfinite(final.theta)) else theta_start
@@ -824,7 +838,26 @@ def fit_atmosphere(
         timings_s=timings,
         evaluations=evaluations,
         prior=model.prior,
+        undetermined=tuple(undetermined),
     )
+
+
+def coordinate_names(model: SkyModel) -> list[str]:
+    """The name of each solver coordinate: the free name, with [i] per wavelength for key[*] parameters."""
+    names = []
+    for slot in model.transform.slots:
+        names += [slot.parameter.name] if slot.size == 1 else [f"{slot.parameter.key}[{i}]" for i in range(slot.size)]
+    return names
+
+
+def _undetermined(model: SkyModel, theta: np.ndarray, hessian: np.ndarray, loss: float, residual_count: int) -> list[str]:
+    """The free parameters the data do not determine at theta (fit/identifiability.py); a gradient only when needed."""
+    names = coordinate_names(model)
+    flagged = undetermined_parameters(hessian, None, loss, residual_count, names)
+    if flagged:  # the projected matrix is a lower bound: ask the gradient (one backward pass)
+        gradient = np.asarray(jax.grad(model.loss)(jnp.asarray(theta)), dtype=np.float64)
+        flagged = undetermined_parameters(hessian, gradient, loss, residual_count, names)
+    return flagged
 
 
 def _exposure_list(exposure: np.ndarray, model: SkyModel) -> list[Any]:
