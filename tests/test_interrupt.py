@@ -35,7 +35,7 @@ def test_interrupted_precompute_leaves_nothing(tmp_path):
     assert code == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert not output.exists()
-    assert list((tmp_path / "out").iterdir()) == []
+    assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []  # (its folder is made on writing)
 
 
 def test_interrupted_cache_fill_leaves_no_entry(tmp_path):
