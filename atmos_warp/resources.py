@@ -19,8 +19,10 @@ itself (Python, Warp, NumPy) come on top.
 **The time estimate** is the cost of the three 4D stages measured at Bruneton's size on 2 cores
 (BENCHMARKS.md: single scattering 3.0 s for 50 intervals, density 22.9 s for 3 orders of 16 x 32
 sphere directions, multiple scattering 7.3 s for 3 orders of 50 intervals, per 2^20 texels and
-one group), scaled by texels, samples, orders and groups, and by 2 / cores: a rough figure
-(within a factor 2 here) to say whether a run takes seconds or hours.
+one group), scaled by texels, samples, orders and groups, and by 2 / processes, plus the fixed
+costs measured at 'small' size (kernel loading, the 2D tables and launches per group): a rough
+figure (within 20 % of the benchmarks at Bruneton's size, a factor 1.5 at 'small') to say
+whether a run takes seconds or hours.
 
 **What the machine has**: the smallest of MemAvailable (/proc/meminfo; os.sysconf where it is
 missing), the cgroup limit minus the cgroup's usage (containers, batch schedulers), and the
@@ -49,6 +51,10 @@ _SINGLE_S_PER_TEXEL_INTERVAL = 3.00 / (_TEXELS_MEASURED * 50)
 _DENSITY_S_PER_TEXEL_DIRECTION = 22.85 / (_TEXELS_MEASURED * 3 * 16 * 32)
 _MULTIPLE_S_PER_TEXEL_INTERVAL = 7.28 / (_TEXELS_MEASURED * 3 * 50)
 _MEASURED_CORES = 2
+#: Fixed costs: loading the kernels once, and per group the small tables and launches (measured
+#: at 'small' size here: 3.3 s for 3 wavelengths, 11.5 s for 12, where the 4D work is ~1 s).
+_STARTUP_S = 1.0
+_FIXED_S_PER_GROUP = 2.0
 
 
 def wavelength_groups(n_wavelengths: int) -> int:
@@ -78,7 +84,11 @@ def table_seconds(sizes: TableSizes, n_wavelengths: int, orders: int, cores: int
         _DENSITY_S_PER_TEXEL_DIRECTION * directions + _MULTIPLE_S_PER_TEXEL_INTERVAL * sizes.multiple_scattering_intervals
     )
     cores = cores or usable_cores()
-    return sizes.scattering_texels * wavelength_groups(n_wavelengths) * per_texel * _MEASURED_CORES / max(1, min(cores, 2))
+    # Below 200 000 texels one process does the work (atmos_warp/precompute.py), else two.
+    processes = 1 if sizes.scattering_texels < 200_000 else max(1, min(cores, 2))
+    groups = wavelength_groups(n_wavelengths)
+    work = sizes.scattering_texels * groups * per_texel * _MEASURED_CORES / processes
+    return _STARTUP_S + groups * _FIXED_S_PER_GROUP + work
 
 
 #: Bytes per pixel of a render: the camera's rays and their intermediates in float64 (about 20

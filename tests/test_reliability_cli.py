@@ -191,7 +191,8 @@ def test_the_table_estimate_is_the_benchmarked_peak_and_scales_with_the_work():
     # BENCHMARKS.md: the forward precompute at Bruneton's size takes 34.8 s on 2 cores.
     assert table_seconds(bruneton, 3, 4, cores=2) == pytest.approx(34.8, rel=0.2)
     assert table_seconds(bruneton, 47, 4, cores=2) == pytest.approx(491.6, rel=0.2)
-    assert table_seconds(SIZE_PRESETS["tiny"], 3, 4, cores=2) < 1.0
+    assert table_seconds(SIZE_PRESETS["tiny"], 3, 4, cores=2) < 5.0
+    assert table_seconds(SIZE_PRESETS["large"], 3, 4, cores=2) == pytest.approx(4 * 34.8, rel=0.2)  # 4x the texels
 
 
 def test_long_precomputes_print_their_estimate_first(capsys, work, monkeypatch):
