@@ -16,7 +16,9 @@ from fit.plausibility import PRIORS
 from fit.quantities import DEFAULT_FREE as FREE_QUANTITIES
 from fit.quantities import QUANTITIES
 
-from .options import ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, MAX_STEPS, SAMPLES_PER_PHOTO, check_sun_within_tables, check_tables_fit
+from .options import (
+    ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, MAX_STEPS, SAMPLES_PER_PHOTO, SUN_ZENITH_DEG, check_sun_within_tables, check_tables_fit,
+)
 from .outputs import check_paths, output_path
 
 DEFAULT_FREE = "rayleigh_scale_height_m,mie_scale_height_m,mie_scattering_per_m,mie_extinction_per_m,mie_phase_g,ground_albedo"
@@ -366,7 +368,7 @@ def _add_photo_options(p) -> None:
     p.add_argument("--pitch", type=float, default=0.0, help="camera elevation (degrees)")
     p.add_argument("--roll", type=float, default=0.0, help="camera roll (degrees)")
     p.add_argument("--sun-pixel", action="append", help="COL,ROW of the sun's centre (per photo)")
-    p.add_argument("--sun-zenith", action="append", type=float, help="sun zenith in degrees (per photo)")
+    p.add_argument("--sun-zenith", action="append", type=SUN_ZENITH_DEG, help=SUN_ZENITH_DEG.help("sun zenith (per photo)"))
     p.add_argument("--sun-azimuth", action="append", type=float, help="sun azimuth in the camera's world frame, degrees (per photo)")
     p.add_argument("--time", action="append", help="ISO 8601 time with UTC offset (per photo), with --lat, --lon, --heading")
     p.add_argument("--lat", type=LATITUDE_DEG, help=LATITUDE_DEG.help("latitude"))

@@ -55,12 +55,20 @@ class OptionRange:
         except ValueError:
             kind = "a whole number" if self.integer else "a number"
             raise argparse.ArgumentTypeError(f"{text!r} is not {kind}; valid range is {self.text}") from None
-        self.check(value)
+        if not self.contains(value):
+            raise argparse.ArgumentTypeError(self._out_of_range(value))
         return value
 
+    def contains(self, value) -> bool:
+        return math.isfinite(value) and self.low <= value <= self.high
+
     def check(self, value) -> None:
-        if not (math.isfinite(value) and self.low <= value <= self.high):
-            raise argparse.ArgumentTypeError(f"{_short(value)} is out of range; valid range is {self.text}")
+        """OptionError naming the option unless `value` is in range (for values that do not come through argparse)."""
+        if not self.contains(value):
+            raise OptionError(f"{self.option} {self._out_of_range(value)}")
+
+    def _out_of_range(self, value) -> str:
+        return f"{_short(float(value))} is out of range; valid range is {self.text}"
 
     def help(self, text: str) -> str:
         return f"{text}; {self.text}"

@@ -15,6 +15,8 @@ import numpy as np
 
 from atmos_warp.errors import OptionError
 
+from .options import SUN_ZENITH_DEG
+
 #: Where each named view puts the camera (altitude or distance from the planet centre), where it
 #: looks, and the sun's default zenith angle.
 @dataclass(frozen=True)
@@ -61,8 +63,7 @@ def sun_from_options(args: argparse.Namespace, default_zenith_deg: float) -> tup
         return sun_zenith_azimuth_deg(args.time, args.lat, args.lon)
     zenith = default_zenith_deg if args.sun_zenith is None else args.sun_zenith
     azimuth = 180.0 if args.sun_azimuth is None else args.sun_azimuth
-    if not 0.0 <= zenith <= 180.0:
-        raise OptionError(f"--sun-zenith {float(zenith):g} is out of range [0, 180] degrees")
+    SUN_ZENITH_DEG.check(zenith)
     if not math.isfinite(azimuth):
         raise OptionError(f"--sun-azimuth {float(azimuth):g} is not a finite number of degrees")
     return zenith, azimuth
