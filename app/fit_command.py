@@ -18,6 +18,7 @@ from fit.quantities import QUANTITIES
 
 from .options import (
     ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, MAX_STEPS, SAMPLES_PER_PHOTO, SUN_ZENITH_DEG, check_sun_within_tables, check_tables_fit,
+    in_option_names,
 )
 from .outputs import check_paths, output_path
 
@@ -30,27 +31,6 @@ def _parse_pixel(text: str) -> tuple[float, float]:
     except ValueError:
         raise OptionError(f"--sun-pixel {text!r}: expected COL,ROW (pixels from the top-left corner)") from None
     return col, row
-
-
-#: fit/photo.py's argument names and the options that set them, for its messages at the command line.
-PHOTO_ARGUMENT_OPTIONS = {
-    "sun_zenith_deg/sun_azimuth_deg": "--sun-zenith/--sun-azimuth",
-    "time/lat/lon": "--time/--lat/--lon",
-    "sun_pixel": "--sun-pixel",
-    "sun_zenith_deg": "--sun-zenith",
-    "sun_azimuth_deg": "--sun-azimuth",
-    "heading_deg": "--heading",
-    "time, lat and lon": "--time, --lat and --lon",
-    "user mask": "--mask",
-}
-
-
-def in_option_names(message: str) -> str:
-    """A message of fit/photo.py with its argument names replaced by the CLI's option names."""
-    import re
-
-    pattern = re.compile("|".join(re.escape(name) for name in sorted(PHOTO_ARGUMENT_OPTIONS, key=len, reverse=True)))
-    return pattern.sub(lambda match: PHOTO_ARGUMENT_OPTIONS[match.group(0)], message)
 
 
 def _per_photo(values: list | None, name: str, n_photos: int) -> list:
@@ -104,7 +84,7 @@ def photo_samples(args: argparse.Namespace) -> tuple[list, list]:
                 file=sys.stderr,
             )
             results.append((result, image, camera))
-    except AtmosWarpError as error:  # fit/photo.py names its arguments; the user gave options
+    except AtmosWarpError as error:  # fit/photo.py and the camera name their arguments; the user gave options
         raise type(error)(in_option_names(str(error))) from None
     return concatenate([r[0].samples for r in results]), results
 

@@ -29,6 +29,31 @@ class Parser(argparse.ArgumentParser):
         self._negative_number_matcher = re.compile(r"^-\.?\d")
 
 
+#: The library's argument names (fit/photo.py, atmos_warp/cameras.py) and the options that set them,
+#: for their messages at the command line.
+ARGUMENT_OPTIONS = {
+    "sun_zenith_deg/sun_azimuth_deg": "--sun-zenith/--sun-azimuth",
+    "time/lat/lon": "--time/--lat/--lon",
+    "time, lat and lon": "--time, --lat and --lon",
+    "sun_pixel": "--sun-pixel",
+    "sun_zenith_deg": "--sun-zenith",
+    "sun_azimuth_deg": "--sun-azimuth",
+    "heading_deg": "--heading",
+    "user mask": "--mask",
+    "camera fov_deg": "--fov",
+    "camera yaw_deg": "--yaw",
+    "camera pitch_deg": "--pitch",
+    "camera roll_deg": "--roll",
+    "fov_deg": "fov",
+}
+
+
+def in_option_names(message: str) -> str:
+    """A message of the library with its argument names replaced by the CLI's option names (ARGUMENT_OPTIONS)."""
+    pattern = re.compile("|".join(re.escape(name) for name in sorted(ARGUMENT_OPTIONS, key=len, reverse=True)))
+    return pattern.sub(lambda match: ARGUMENT_OPTIONS[match.group(0)], message)
+
+
 def _short(value: float) -> str:
     """1e9 rather than 1e+09, -1000 rather than -1000.0."""
     return f"{value:g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
@@ -43,10 +68,11 @@ class OptionRange:
     high: float
     unit: str
     integer: bool = False
+    low_open: bool = False  # (low, high] rather than [low, high]
 
     @property
     def text(self) -> str:
-        return f"[{_short(self.low)}, {_short(self.high)}]" + (f" {self.unit}" if self.unit else "")
+        return f"{'(' if self.low_open else '['}{_short(self.low)}, {_short(self.high)}]" + (f" {self.unit}" if self.unit else "")
 
     def __call__(self, text: str) -> float | int:
         """argparse type: the value, or an ArgumentTypeError naming the value and the range."""
@@ -60,7 +86,8 @@ class OptionRange:
         return value
 
     def contains(self, value) -> bool:
-        return math.isfinite(value) and self.low <= value <= self.high
+        above = value > self.low if self.low_open else value >= self.low
+        return math.isfinite(value) and above and value <= self.high
 
     def check(self, value) -> None:
         """OptionError naming the option unless `value` is in range (for values that do not come through argparse)."""
@@ -81,6 +108,7 @@ LATITUDE_DEG = OptionRange("--lat", -90.0, 90.0, "degrees")
 LONGITUDE_DEG = OptionRange("--lon", -180.0, 180.0, "degrees")
 SAMPLES_PER_PHOTO = OptionRange("--samples-per-photo", 1, 1_000_000, "", integer=True)
 MAX_STEPS = OptionRange("--max-steps", 1, 100_000, "", integer=True)
+EXPOSURE = OptionRange("--exposure", 0.0, 1e30, "", low_open=True)
 
 
 def add_parameters_options(parser: argparse.ArgumentParser, required: bool = False) -> None:

@@ -41,13 +41,13 @@ VIEWS = {
 }
 
 
-def parse_image_size(text: str) -> tuple[int, int]:
+def parse_image_size(text: str, option: str = "--size") -> tuple[int, int]:
     try:
         width, height = (int(part) for part in text.lower().split("x"))
     except ValueError:
-        raise OptionError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 1024x512") from None
+        raise OptionError(f"{option} {text!r}: expected WIDTHxHEIGHT, e.g. 1024x512") from None
     if not (1 <= width <= 16384 and 1 <= height <= 16384):
-        raise OptionError(f"--size {text!r}: width and height must be in [1, 16384]")
+        raise OptionError(f"{option} {text!r}: width and height must be in [1, 16384]")
     return width, height
 
 
@@ -70,7 +70,7 @@ def sun_from_options(args: argparse.Namespace, default_zenith_deg: float) -> tup
 
 
 def command_render(args: argparse.Namespace) -> None:
-    from .options import check_image_fits, check_tables_fit, load_parameters, tables_for
+    from .options import check_image_fits, check_tables_fit, in_option_names, load_parameters, tables_for
     from .outputs import check_paths
 
     from atmos_warp.cameras import Camera
@@ -86,7 +86,10 @@ def command_render(args: argparse.Namespace) -> None:
     fov = args.fov if args.fov is not None else (view.fov_deg if camera_model != "equirect" else None)
     yaw = args.yaw if args.yaw is not None else sun_azimuth_deg + view.yaw_from_sun_deg
     pitch = args.pitch if args.pitch is not None else (0.0 if camera_model == "equirect" else view.pitch_deg)
-    camera = Camera(camera_model, width, height, fov_deg=fov, yaw_deg=yaw % 360.0, pitch_deg=pitch, roll_deg=args.roll)
+    try:
+        camera = Camera(camera_model, width, height, fov_deg=fov, yaw_deg=yaw % 360.0, pitch_deg=pitch, roll_deg=args.roll)
+    except OptionError as error:  # the camera names its arguments; the user gave options
+        raise OptionError(in_option_names(str(error))) from None
     parameters = load_parameters(args)
     check_image_fits(width, height, parameters)
     orders = 1 if args.single_scattering else args.orders
@@ -125,7 +128,7 @@ def command_preview(args: argparse.Namespace) -> None:
     check_paths({"--params": args.params, "--tables": args.tables}, {"-o": args.output if args.offscreen else None})
     parameters = load_parameters(args)
     if args.offscreen:
-        check_image_fits(*parse_image_size(args.frame_size), parameters, "--frame-size")
+        check_image_fits(*parse_image_size(args.frame_size, "--frame-size"), parameters, "--frame-size")
     if not args.tables:
         check_tables_fit(args.table_size, parameters, args.orders, "--table-size", quiet=args.quiet)
     tables = tables_for(parameters, args.tables, args.table_size, args.orders, args.no_cache, args.quiet)
@@ -133,7 +136,7 @@ def command_preview(args: argparse.Namespace) -> None:
         from atmos_warp.image_io import write_png
         from render.preview import render_preview_frame
 
-        width, height = parse_image_size(args.frame_size)
+        width, height = parse_image_size(args.frame_size, "--frame-size")
         sun_zenith = math.radians(args.sun_zenith)
         sun = np.array([math.sin(sun_zenith), 0.0, math.cos(sun_zenith)])
         radius = parameters.bottom_radius_m
@@ -170,7 +173,9 @@ def command_preview(args: argparse.Namespace) -> None:
 
 
 def add_subcommands(commands) -> None:
-    from .options import ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, SUN_ZENITH_DEG, add_parameters_options, add_table_options, add_wavelengths_option
+    from .options import (
+        ALTITUDE_M, EXPOSURE, LATITUDE_DEG, LONGITUDE_DEG, SUN_ZENITH_DEG, add_parameters_options, add_table_options, add_wavelengths_option,
+    )
     from .outputs import output_path
 
     p = commands.add_parser("render", help="render an HDR image (EXR + PNG) of the sky or the planet")
@@ -191,7 +196,7 @@ def add_subcommands(commands) -> None:
     p.add_argument("--lon", type=LONGITUDE_DEG, help=LONGITUDE_DEG.help("longitude (east positive)"))
     p.add_argument("--ground", choices=("albedo", "water"), help="ground model (default: from the view)")
     p.add_argument("--size", help="image size WIDTHxHEIGHT (default 960x540, panoramas 1024x512)")
-    p.add_argument("--exposure", type=float, help="exposure of the PNG preview (default: automatic, stated in the header)")
+    p.add_argument("--exposure", type=EXPOSURE, help=EXPOSURE.help("exposure of the PNG preview (default: automatic, stated in the header)"))
     p.add_argument("--single-scattering", action="store_true", help="single scattering only (tables with 1 order)")
     p.add_argument("-o", "--output", type=output_path, required=True, help="output .exr (PNG beside it)")
     p.set_defaults(handler=command_render)

@@ -382,3 +382,12 @@ def test_samples_the_parameters_have_no_effect_on_are_not_determined(capsys, wor
     assert "not determined: rayleigh_scale_height_m, mie_phase_g" in err
     assert "converged" not in err
     assert {k: v for k, v in snapshot(work).items() if not k.startswith("cache")} == {k: v for k, v in before.items() if not k.startswith("cache")}
+
+
+def test_render_and_preview_errors_name_their_options(capsys, work):
+    p = work / "p.json"
+    line = assert_refused(capsys, work, ["render", "--params", p, "--camera", "pinhole", "--fov", "-5", "-o", work / "a.exr"], "--fov", "-5")
+    assert "fov_deg" not in line
+    assert_refused(capsys, work, ["render", "--params", p, "--exposure", "-1", "-o", work / "a.exr"], "--exposure", "(0, 1e30]")
+    assert_refused(capsys, work, ["preview", "--params", p, "--offscreen", "--frame-size", "0x0", "-o", work / "a.png"], "--frame-size", "0x0")
+    assert_refused(capsys, work, ["preview", "--params", p, "--offscreen", "-o", work / "a.jpg"], "--offscreen", "FRAME.png")
