@@ -737,9 +737,12 @@ def fit_atmosphere(
 
     # Stage 2: the requested tables, until converged (optimistix's criterion or the chi^2 one),
     # preconditioned and certified by the projected Gauss-Newton matrix at its start.
-    tic = time.perf_counter()
-    curvature_information, probe_count, _ = projected_information(model, theta_start, coarse, threads, curvature=True)
-    timings["final_preconditioner_s"] = time.perf_counter() - tic
+    if undetermined:  # (known at the start: no final matrix to compute)
+        curvature_information, probe_count = hessian * model.loss_normalisation / 2.0, 0
+    else:
+        tic = time.perf_counter()
+        curvature_information, probe_count, _ = projected_information(model, theta_start, coarse, threads, curvature=True)
+        timings["final_preconditioner_s"] = time.perf_counter() - tic
     # (Preconditioning with BFGS's Hessian from the rounds instead was tried: no fewer steps.)
     certificate = hessian = 2.0 * curvature_information / model.loss_normalisation
     if not undetermined:
