@@ -372,10 +372,19 @@ def test_the_identifiability_checks():
 
 
 @pytest.mark.slow
-def test_samples_the_parameters_have_no_effect_on_are_not_determined(capsys, work):
-    """Samples all below the horizon: a zero gradient, which used to 'converge' in 1 step. Exit 3, names, nothing written."""
+@pytest.mark.parametrize("case", ["below the horizon", "observer at 1e12 m"])
+def test_samples_the_parameters_have_no_effect_on_are_not_determined(capsys, work, case):
+    """Samples all below the horizon, or seen from 1e12 m: a zero gradient, which used to 'converge' in 1 step.
+
+    Exit 3, the parameters named, nothing written.
+    """
     below = work / "below.csv"
-    below.write_text(SAMPLES_HEADER + "".join(f"{100 + 3 * i},{17 * i % 360},40,{0.01 + 0.001 * i},0.02,0.04\n" for i in range(20)))
+    if case == "below the horizon":
+        rows = "".join(f"{100 + 3 * i},{17 * i % 360},40,{0.01 + 0.001 * i},0.02,0.04\n" for i in range(20))
+        below.write_text(SAMPLES_HEADER + rows)
+    else:
+        rows = "".join(f"{10 + 3 * i},{17 * i % 360},40,1e12,{0.01 + 0.001 * i},0.02,0.04\n" for i in range(20))
+        below.write_text(SAMPLES_HEADER.replace("sun_zenith_deg,", "sun_zenith_deg,altitude_m,") + rows)
     before = snapshot(work)
     code, err = run_cli(capsys, "fit", below, "--table-size", "tiny", "--free", "rayleigh_scale_height_m,mie_phase_g", "-o", work / "f.json")
     assert code == 3, err
