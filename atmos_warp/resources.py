@@ -91,10 +91,11 @@ def table_seconds(sizes: TableSizes, n_wavelengths: int, orders: int, cores: int
     return _STARTUP_S + groups * _FIXED_S_PER_GROUP + work
 
 
-#: Bytes per pixel of a render: the camera's rays and their intermediates in float64 (about 20
-#: arrays of 8 bytes), the sun-disc radii, the Warp copies, the sRGB image, the EXR's float32
-#: copy and the PNG's tone mapping in float64 (3 arrays of 3 x 8 bytes).
-_RENDER_BYTES_PER_PIXEL = 320
+#: Bytes per pixel of a render: the camera's rays and their intermediates in float64, the
+#: sun-disc radii, the Warp copies, the sRGB image, the EXR's float32 copy and the PNG's tone
+#: mapping in float64. Measured: a 3000 x 2000 render at 3 wavelengths peaks 1.06 GB above the
+#: process (177 bytes per pixel); 200 + 8 per wavelength errs on the high side.
+_RENDER_BYTES_PER_PIXEL = 200
 #: ... and per wavelength: the spectral radiance (float32) gathered from the groups, and its copy.
 _RENDER_BYTES_PER_PIXEL_WAVELENGTH = 8
 

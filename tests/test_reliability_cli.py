@@ -400,3 +400,11 @@ def test_render_and_preview_errors_name_their_options(capsys, work):
     assert_refused(capsys, work, ["render", "--params", p, "--exposure", "-1", "-o", work / "a.exr"], "--exposure", "(0, 1e30]")
     assert_refused(capsys, work, ["preview", "--params", p, "--offscreen", "--frame-size", "0x0", "-o", work / "a.png"], "--frame-size", "0x0")
     assert_refused(capsys, work, ["preview", "--params", p, "--offscreen", "-o", work / "a.jpg"], "--offscreen", "FRAME.png")
+
+
+def test_the_image_estimate_covers_a_measured_render():
+    from atmos_warp.resources import image_memory_bytes
+
+    # atmos_warp/resources.py: a 3000 x 2000 render at 3 wavelengths peaked 1.06 GB above the process.
+    assert 1.06e9 <= image_memory_bytes(3000, 2000, 3) <= 1.5 * 1.06e9
+    assert image_memory_bytes(16384, 16384, 3) > 50e9
