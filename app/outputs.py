@@ -13,7 +13,7 @@ into. It refuses, with one line naming the option and the path:
   existing folder above must be a writable folder (atomic_io creates the rest when the outputs
   are written, so a refused command leaves no empty folder behind);
 * a folder output (`--export-exr FOLDER`, `demo -o FOLDER`) that is a file, or that holds an
-  input under a name the command writes there.
+  input or another output under a name the command writes there.
 """
 
 from __future__ import annotations
@@ -101,12 +101,17 @@ def check_paths(
         folder = Path(folder)
         if folder.expanduser().exists() and not folder.expanduser().is_dir():
             raise OptionError(f"{label} {folder} is a file, not a folder")
+        def inside(path: Path) -> bool:
+            return path.expanduser().resolve().parent == folder.expanduser().resolve() and writes(path.name)
+
         for input_label, input_paths in given.items():
             for input_path in input_paths:
-                inside = input_path.expanduser().resolve().parent == folder.expanduser().resolve()
-                if inside and writes(input_path.name):
+                if inside(input_path):
                     raise OptionError(
                         f"{label} {folder} would overwrite the input {input_label} {input_path}; "
                         "inputs are never overwritten: give another folder"
                     )
+        for file_label, path in files.items():
+            if path is not None and inside(Path(path)):
+                raise OptionError(f"{label} {folder} would overwrite the output {file_label} {path}; give another folder or name")
         _check_creatable_folder(folder)

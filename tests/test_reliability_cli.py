@@ -95,6 +95,9 @@ def test_outputs_written_beside_the_named_one_are_checked_too(capsys, work):
     manifest.write_text((work / "p.json").read_text())
     assert_refused(capsys, work, ["precompute", "--params", manifest, "--size", "tiny", "-o", work / "t.npz", "--export-exr", work / "folder"],
                    "--export-exr", "manifest.json")
+    # the npz itself where the export writes a file of the same name
+    assert_refused(capsys, work, ["precompute", "--params", work / "p.json", "--size", "tiny", "-o", work / "folder" / "transmittance.png",
+                                  "--export-exr", work / "folder"], "--export-exr", "output -o", "transmittance.png")
 
 
 def test_links_to_an_input_are_the_input(capsys, work):
