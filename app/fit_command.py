@@ -120,7 +120,7 @@ def fit_output_files(output: Path, n_photos: int) -> dict[str, Path]:
     from fit.report import output_paths
 
     files = {"-o" if name == "parameters" else f"-o's {name}": path for name, path in output_paths(output).items()}
-    files.update({f"-o's mask": path for path in photo_mask_paths(output, n_photos)})
+    files.update({f"-o's mask {path.name}": path for path in photo_mask_paths(output, n_photos)})
     return files
 
 

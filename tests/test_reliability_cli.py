@@ -411,3 +411,14 @@ def test_the_image_estimate_covers_a_measured_render():
     # atmos_warp/resources.py: a 3000 x 2000 render at 3 wavelengths peaked 1.06 GB above the process.
     assert 1.06e9 <= image_memory_bytes(3000, 2000, 3) <= 1.5 * 1.06e9
     assert image_memory_bytes(16384, 16384, 3) > 50e9
+
+
+def test_every_photo_mask_beside_the_fit_is_checked(capsys, work):
+    from atmos_warp.image_io import write_exr
+
+    photo = work / "sky.exr"
+    write_exr(photo, np.full((16, 32, 3), 0.3, dtype=np.float32))
+    mask = work / "f.mask0.png"  # an input named like the first of two photos' masks
+    mask.write_bytes(b"not read")
+    assert_refused(capsys, work, ["fit", "--photo", photo, "--photo", photo, "--camera", "equirect", "--mask", mask, "--mask", mask,
+                                  "-o", work / "f.json"], "mask", "f.mask0.png", "input --mask")
