@@ -46,7 +46,7 @@ def add_wavelengths_option(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_wavelengths(text: str) -> tuple[float, ...]:
-    from atmos_warp.parameters import RGB_WAVELENGTHS_NM, SPECTRAL_WAVELENGTHS_NM
+    from atmos_warp.parameters import RGB_WAVELENGTHS_NM, SPECTRAL_WAVELENGTHS_NM, WAVELENGTH_RANGE_NM
 
     if text == "rgb":
         return RGB_WAVELENGTHS_NM
@@ -56,8 +56,9 @@ def parse_wavelengths(text: str) -> tuple[float, ...]:
         values = tuple(float(part) for part in text.split(","))
     except ValueError:
         raise OptionError(f"--wavelengths {text!r}: expected rgb, spectral or a comma list of numbers in nm") from None
-    if not values or any(not 300 <= v <= 1000 for v in values):
-        raise OptionError(f"--wavelengths {text!r}: every wavelength must be in [300, 1000] nm")
+    low, high = WAVELENGTH_RANGE_NM
+    if not values or any(not low <= v <= high for v in values):
+        raise OptionError(f"--wavelengths {text!r}: every wavelength must be in [{low:g}, {high:g}] nm")
     return values
 
 

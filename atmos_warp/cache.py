@@ -19,7 +19,7 @@ from pathlib import Path
 from .errors import InputFileError
 from .parameters import AtmosphereParameters
 from .precompute import ProgressCallback, precompute_tables
-from .tables import TABLES_FORMAT_VERSION, AtmosphereTables, TableSizes, table_sizes
+from .tables import TABLES_FORMAT_VERSION, AtmosphereTables, TableSizes, check_integration_accuracy, table_sizes
 
 
 def cache_folder() -> Path:
@@ -54,8 +54,13 @@ def cached_tables(
     progress: ProgressCallback | None = None,
     folder: Path | None = None,
 ) -> AtmosphereTables:
-    """The tables from the cache, or computed (and stored) if absent, stale or corrupt."""
+    """The tables from the cache, or computed (and stored) if absent, stale or corrupt.
+
+    An atmosphere too dense for the sizes' integrals is refused first (ParameterError), whether
+    or not its tables are cached; an entry that fails its checks on load is rebuilt.
+    """
     sizes = table_sizes(sizes)
+    check_integration_accuracy(parameters, sizes)
     say = progress or (lambda message: None)
     folder = folder or cache_folder()
     path = folder / f"{cache_key(parameters, sizes, orders)}.npz"

@@ -78,9 +78,14 @@ DIFFERENTIABLE_KEYS = (
     "ground_albedo",
 )
 
+#: The wavelengths an atmosphere may be simulated at, nm: the one range of the JSON key
+#: `wavelengths_nm` and of the CLI's `--wavelengths` (colour output further needs samples in
+#: the CIE range, see atmos_warp.spectrum).
+WAVELENGTH_RANGE_NM = (100.0, 3000.0)
+
 #: Valid ranges, (low, high, low_inclusive, high_inclusive), for each key's values.
 _RANGES = {
-    "wavelengths_nm": (100.0, 3000.0, True, True),
+    "wavelengths_nm": (*WAVELENGTH_RANGE_NM, True, True),
     "solar_irradiance_w_m2_nm": (0.0, 1e3, True, True),
     "sun_angular_radius_rad": (0.0, 0.1, False, True),
     "bottom_radius_m": (1e3, 1e9, True, True),

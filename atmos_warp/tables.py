@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import zipfile
 from pathlib import Path
@@ -18,11 +19,14 @@ from typing import Any
 import numpy as np
 
 from .atomic_io import atomic_output
-from .errors import InputFileError, OptionError
+from .errors import InputFileError, OptionError, ParameterError
 from .parameters import AtmosphereParameters
 
 #: Bump when the tables' content changes for the same inputs (it keys the table cache).
 TABLES_FORMAT_VERSION = 1
+
+#: The most intervals of the integrals along a ray (TableSizes' *_intervals).
+MAX_RAY_INTERVALS = 10000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,8 +58,8 @@ class TableSizes:
             "irradiance_r": (2, 1024),
             "irradiance_mu_s": (2, 4096),
             "transmittance_intervals": (2, 100000),
-            "single_scattering_intervals": (2, 10000),
-            "multiple_scattering_intervals": (2, 10000),
+            "single_scattering_intervals": (2, MAX_RAY_INTERVALS),
+            "multiple_scattering_intervals": (2, MAX_RAY_INTERVALS),
             "density_sphere_samples": (2, 256),
             "irradiance_hemisphere_samples": (2, 512),
         }
@@ -71,6 +75,11 @@ class TableSizes:
     @property
     def scattering_shape(self) -> tuple[int, int, int, int]:
         return (self.scattering_r, self.scattering_mu, self.scattering_nu, self.scattering_mu_s)
+
+    @property
+    def ray_intervals(self) -> int:
+        """The fewest intervals of the scattering integrals along a ray (the coarsest quadrature)."""
+        return min(self.single_scattering_intervals, self.multiple_scattering_intervals)
 
     @property
     def scattering_texels(self) -> int:
@@ -143,6 +152,168 @@ def table_sizes(spec: str | TableSizes) -> TableSizes:
 TABLE_NAMES = ("transmittance", "scattering", "single_mie_scattering", "irradiance")
 
 
+# ------------------------------------------------------------------------------ what the sizes can integrate
+#
+# The precompute integrates along each ray with the trapezoidal rule on N equal intervals
+# (single_scattering_intervals, multiple_scattering_intervals). The integrand holds the
+# transmittance from the ray's origin, exp(-tau(s)). On one step of optical depth x the rule gives
+# (x / 2)(1 + e^-x) where the exact integral of beta e^(-beta s) is 1 - e^-x: the ratio is
+# (x / 2) coth(x / 2), between 1 + x^2 / 12 (small x) and 1 + x / 2, an overestimate that every
+# scattering order multiplies again; a thin dense layer (a low aerosol scale height) between two
+# samples is missed or, when a sample falls in it, counted over a whole step. So beyond a few units
+# of optical depth per step the tables are not merely inaccurate but unbounded: the dense
+# atmosphere beta_R = 1e-2 /m, H_R = 1e6 m, which every parameter range accepts, gave a sky
+# radiance of 1.9e10 from a sun of 1.9 W m^-2 nm^-1.
+#
+# The largest step optical depth of the tables is x = beta_ext(ground) L / N: the longest ray, the
+# one from the top that grazes the ground (L = 2 sqrt(R_top^2 - R^2)), has its steps of L / N
+# through the densest air. Measured at the 'tiny' texel counts against 400 intervals (the largest
+# error of each table over its largest value, 4 orders): Earth x = 1.3 (N = 50, Bruneton's) 3 %,
+# x = 4.1 (N = 16, 'tiny') 25 %; Earth with 8x the Rayleigh scattering x = 10 (N = 50) 26 %;
+# a haze of 100x Earth's aerosols (AOD 0.5) x = 17 (N = 50) 32 %, x = 52 (N = 16) 450 %;
+# 1000x x = 166 (N = 50) 1140 %. Over 60 random atmospheres at 'tiny' size, every one with x <= 10
+# stayed within 2.3 times the energy bounds below, while from x = 20 on they reached 60 times.
+# We refuse x above MAX_OPTICAL_DEPTH_PER_STEP.
+
+#: The most optical depth one integration step may cover (the step of the longest ray at the ground).
+MAX_OPTICAL_DEPTH_PER_STEP = 10.0
+
+#: The coefficient keys whose sum is the extinction at the reference altitude of each profile.
+_EXTINCTION_KEYS = ("rayleigh_scattering_per_m", "mie_extinction_per_m", "ozone_absorption_per_m")
+
+
+def longest_ray_length_m(parameters: AtmosphereParameters) -> float:
+    """The length of the longest ray in the tables: from the top, grazing the ground, to the top."""
+    return 2.0 * math.sqrt(parameters.top_radius_m**2 - parameters.bottom_radius_m**2)
+
+
+def largest_step_optical_depth(parameters: AtmosphereParameters, sizes: TableSizes) -> float:
+    """The optical depth of the largest step of the ray integrals (see above), at the worst wavelength.
+
+    Each density profile is at most 1 (at the ground for Rayleigh and Mie, at the ozone layer's
+    centre), so the sum of the coefficients bounds the extinction anywhere.
+    """
+    extinction = sum(parameters.array(key) for key in _EXTINCTION_KEYS)
+    return float(extinction.max()) * longest_ray_length_m(parameters) / sizes.ray_intervals
+
+
+def check_integration_accuracy(parameters: AtmosphereParameters, sizes: str | TableSizes) -> None:
+    """Refuse (ParameterError) an atmosphere that the ray integrals of `sizes` cannot compute.
+
+    Call it before a precompute. The message names the coefficient key that contributes most to
+    the extinction at the worst wavelength, its value and the range these sizes can integrate (the
+    other keys held), and the intervals that would integrate the atmosphere as it is.
+    """
+    sizes = table_sizes(sizes)
+    if largest_step_optical_depth(parameters, sizes) <= MAX_OPTICAL_DEPTH_PER_STEP:
+        return
+    coefficients = {key: parameters.array(key) for key in _EXTINCTION_KEYS}
+    extinction = sum(coefficients.values())
+    worst = int(np.argmax(extinction))
+    key = max(coefficients, key=lambda name: coefficients[name][worst])
+    value = float(coefficients[key][worst])
+    step_m = longest_ray_length_m(parameters) / sizes.ray_intervals
+    allowed = max(MAX_OPTICAL_DEPTH_PER_STEP / step_m - (extinction[worst] - value), 0.0)
+    needed = math.ceil(extinction[worst] * longest_ray_length_m(parameters) / MAX_OPTICAL_DEPTH_PER_STEP)
+    advice = (
+        f"or integrate with {needed} intervals (--size ...,single_scattering_intervals={needed},"
+        f"multiple_scattering_intervals={needed})" if needed <= MAX_RAY_INTERVALS else "no table size can integrate it"
+    )
+    raise ParameterError(
+        f"{key} = {value:g} at {parameters.wavelengths_nm[worst]:g} nm is too dense for the table size: a step of "
+        f"its integrals ({sizes.ray_intervals} intervals of {step_m:.4g} m on the longest ray) has optical depth "
+        f"{extinction[worst] * step_m:.3g}, at most {MAX_OPTICAL_DEPTH_PER_STEP:g} can be integrated; valid range is "
+        f"[0, {allowed:.3g}] with the other keys as they are, {advice}"
+    )
+
+
+# ------------------------------------------------------------------------------ energy bounds
+#
+# Bounds that every table of any atmosphere obeys, whatever the sizes (each a consequence of
+# energy conservation; loose, so that only a broken computation crosses them). With E the solar
+# irradiance at the top, beta_s <= beta_ext, and T the transmittance:
+#   * transmittance = exp(-tau) is in [0, 1];
+#   * single scattering without its phase function, integral of T beta_s E T_sun ds, is at most
+#     E integral of T beta_ext ds = E (1 - T) <= E: `single_mie_scattering` is in [0, E];
+#   * the radiance L_1 of single scattering is at most E P_max, P_max the largest value of the
+#     phase functions (Rayleigh 3 / (8 pi) at nu = +-1, Cornette-Shanks at nu = sign(g));
+#   * order n > 1 integrates along the ray T beta_s J, where J, the radiance of order n - 1
+#     averaged with a normalized phase function, or the ground's albedo / pi times its irradiance,
+#     is at most sup L_(n-1), or a / pi times E (n = 2, the sun) or pi sup L_(n-1) (n > 2). Since
+#     the integral of T beta_s along a ray is at most 1, sup L_n <= E B with B = max(P_max, a / pi);
+#   * `scattering` = single Rayleigh (<= E) + orders 2..N divided by P_R(nu) >= 3 / (16 pi):
+#     at most E (1 + (N - 1) B 16 pi / 3);
+#   * `irradiance` (the sky's, orders 1..N-1, on a horizontal surface) is at most the cosine
+#     integral pi of their radiance: pi (N - 1) B E.
+# The trapezoid overestimates each order by at most 1 + x / 2 (see above); we allow that once,
+# QUADRATURE_ALLOWANCE = 1 + MAX_OPTICAL_DEPTH_PER_STEP / 2, above each bound (accepted atmospheres
+# were measured up to 2.3 times the bounds, the dense one above at 1e10).
+
+QUADRATURE_ALLOWANCE = 1.0 + MAX_OPTICAL_DEPTH_PER_STEP / 2.0
+
+
+def _largest_phase_function_value(mie_phase_g: float) -> float:
+    from .reference import mie_phase, rayleigh_phase
+
+    forward = 1.0 if mie_phase_g >= 0 else -1.0
+    return float(max(rayleigh_phase(1.0), mie_phase(mie_phase_g, forward)))
+
+
+def energy_bounds(parameters: AtmosphereParameters, orders: int) -> dict[str, np.ndarray]:
+    """The physical upper bound of each table, per wavelength (their lower bound is 0); see above."""
+    from .reference import rayleigh_phase
+
+    solar = parameters.array("solar_irradiance_w_m2_nm")
+    radiance_bound = max(_largest_phase_function_value(parameters.mie_phase_g), max(parameters.ground_albedo) / math.pi)
+    higher_orders = max(orders - 1, 0)
+    return {
+        "transmittance": np.ones_like(solar),
+        "scattering": solar * (1.0 + higher_orders * radiance_bound / float(rayleigh_phase(0.0))),
+        "single_mie_scattering": solar,
+        "irradiance": solar * math.pi * higher_orders * radiance_bound,
+    }
+
+
+def table_value_problem(parameters: AtmosphereParameters, orders: int, arrays: dict[str, np.ndarray]) -> str:
+    """'' if every table is finite and within [0, its energy bound], else the first violation."""
+    bounds = energy_bounds(parameters, orders)
+    for name in TABLE_NAMES:
+        values = np.asarray(arrays[name])
+        finite = np.isfinite(values)
+        if not finite.all():
+            return f"table {name} holds {int(values.size - finite.sum())} NaN or infinite values"
+        if values.size == 0:
+            continue
+        channel_max = values.reshape(-1, values.shape[-1]).max(axis=0)
+        # The transmittance integrates the densities only (no exponential inside): float32 rounding.
+        allowance = 1.0 + 1e-6 if name == "transmittance" else QUADRATURE_ALLOWANCE
+        over = np.flatnonzero(channel_max > bounds[name] * allowance)
+        if over.size:
+            c = int(over[0])
+            return (f"table {name} reaches {channel_max[c]:.4g} at {parameters.wavelengths_nm[c]:g} nm, above its "
+                    f"energy bound {bounds[name][c] * allowance:.4g} (solar irradiance {parameters.solar_irradiance_w_m2_nm[c]:g})")
+        if values.min() < 0:
+            return f"table {name} has negative values (down to {values.min():.4g})"
+    return ""
+
+
+def table_shape_problem(sizes: TableSizes, channels: int, arrays: dict[str, np.ndarray]) -> str:
+    """'' if each array has the shape its sizes and number of wavelengths say, else which does not."""
+    expected = {
+        "transmittance": (sizes.transmittance_r, sizes.transmittance_mu, channels),
+        "scattering": (*sizes.scattering_shape, channels),
+        "single_mie_scattering": (*sizes.scattering_shape, channels),
+        "irradiance": (sizes.irradiance_r, sizes.irradiance_mu_s, channels),
+    }
+    for name, shape in expected.items():
+        array = arrays[name]
+        if tuple(np.shape(array)) != shape:
+            return f"table {name} has shape {tuple(np.shape(array))} but its sizes and wavelengths say {shape}"
+        if not np.issubdtype(np.asarray(array).dtype, np.floating):
+            return f"table {name} has values of type {np.asarray(array).dtype}, not floating point"
+    return ""
+
+
 @dataclasses.dataclass
 class AtmosphereTables:
     """The precomputed tables of one atmosphere, as numpy arrays, and what they mean."""
@@ -156,6 +327,29 @@ class AtmosphereTables:
     irradiance: np.ndarray  # (R_E, MU_S_E, C)
     single_scattering_only: bool = False
     timings_s: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # Checked wherever tables come from (a precompute, a file, the cache), and again before
+        # they are written: no table outside its energy bounds is ever looked up or saved.
+        self.check()
+
+    def check(self) -> None:
+        """Raise unless the arrays have their sizes' shapes (ValueError) and are physical (ParameterError)."""
+        arrays = self.arrays()
+        problem = table_shape_problem(self.sizes, self.parameters.n_wavelengths, arrays)
+        if problem:
+            raise ValueError(problem)
+        problem = table_value_problem(self.parameters, self.orders, arrays)
+        if problem:
+            raise ParameterError(
+                f"the tables of these parameters are not physical: {problem}; the integration broke down (a step "
+                f"of optical depth {largest_step_optical_depth(self.parameters, self.sizes):.3g}, at most "
+                f"{MAX_OPTICAL_DEPTH_PER_STEP:g} can be integrated)"
+            )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The four tables by name (TABLE_NAMES)."""
+        return {name: getattr(self, name) for name in TABLE_NAMES}
 
     def manifest(self) -> dict[str, Any]:
         return {
@@ -185,6 +379,7 @@ class AtmosphereTables:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write an .npz with the four arrays and the manifest (as JSON), atomically."""
+        self.check()
         arrays = {name: getattr(self, name).astype(np.float32) for name in TABLE_NAMES}
         manifest = json.dumps(self.manifest())
         arrays["manifest_json"] = np.frombuffer(manifest.encode(), dtype=np.uint8)
@@ -205,22 +400,61 @@ class AtmosphereTables:
         missing = [name for name in (*TABLE_NAMES, "manifest_json", "checksum_sha256") if name not in arrays]
         if missing:
             raise InputFileError(f"tables file {path} lacks {', '.join(missing)}; it is not an atmos-warp tables file")
-        stored = arrays.pop("checksum_sha256").tobytes().decode()
+        stored = arrays.pop("checksum_sha256").tobytes().decode(errors="replace")
         if stored != _checksum(arrays):
             raise InputFileError(f"tables file {path} fails its checksum (corrupt or altered)")
-        manifest = json.loads(arrays["manifest_json"].tobytes().decode())
-        if manifest.get("format_version") != TABLES_FORMAT_VERSION:
+        manifest = _read_manifest(path, arrays["manifest_json"])
+        if manifest["format_version"] != TABLES_FORMAT_VERSION:
             raise InputFileError(
-                f"tables file {path} has format version {manifest.get('format_version')}; this atmos-warp reads {TABLES_FORMAT_VERSION}"
+                f"tables file {path} has format version {manifest['format_version']!r}; this atmos-warp reads {TABLES_FORMAT_VERSION}"
             )
+        unknown = sorted(set(manifest["sizes"]) - set(TableSizes.__dataclass_fields__))
+        if unknown:
+            raise InputFileError(f"tables file {path}: its manifest has unknown sizes {', '.join(map(str, unknown))}")
+        tables = {name: arrays[name] for name in TABLE_NAMES}
+        try:
+            parameters = AtmosphereParameters.from_dict(manifest["parameters"], source="its manifest")
+            sizes = TableSizes(**manifest["sizes"])
+        except ValueError as error:  # ParameterError and OptionError are ValueErrors
+            raise InputFileError(f"tables file {path}: {error}") from None
+        orders = manifest["scattering_orders"]
+        problem = table_shape_problem(sizes, parameters.n_wavelengths, tables) or table_value_problem(parameters, orders, tables)
+        if problem:
+            raise InputFileError(f"tables file {path}: {problem}")
         return AtmosphereTables(
-            parameters=AtmosphereParameters.from_dict(manifest["parameters"], source=f"{path} manifest"),
-            sizes=TableSizes(**manifest["sizes"]),
-            orders=int(manifest["scattering_orders"]),
-            single_scattering_only=bool(manifest.get("single_scattering_only", False)),
+            parameters=parameters,
+            sizes=sizes,
+            orders=orders,
+            single_scattering_only=manifest.get("single_scattering_only", False),
             timings_s=manifest.get("timings_s", {}),
-            **{name: arrays[name] for name in TABLE_NAMES},
+            **tables,
         )
+
+
+#: The manifest keys a tables file must have, and their JSON types.
+_MANIFEST_TYPES = {"format_version": int, "parameters": dict, "sizes": dict, "scattering_orders": int}
+_OPTIONAL_MANIFEST_TYPES = {"single_scattering_only": bool, "timings_s": dict}
+
+
+def _read_manifest(path: Path, encoded: np.ndarray) -> dict[str, Any]:
+    """The manifest of a tables file, with its keys and types checked (a crafted one is refused)."""
+    try:
+        manifest = json.loads(encoded.tobytes().decode())
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise InputFileError(f"tables file {path} has a manifest that is not JSON: {error}") from None
+    if not isinstance(manifest, dict):
+        raise InputFileError(f"tables file {path} has a manifest that is not a JSON object")
+    missing = [key for key in _MANIFEST_TYPES if key not in manifest]
+    if missing:
+        raise InputFileError(f"tables file {path} has a manifest without {', '.join(missing)}; it is not an atmos-warp tables file")
+    for key, kind in {**_MANIFEST_TYPES, **_OPTIONAL_MANIFEST_TYPES}.items():
+        value = manifest.get(key, kind())
+        # bool is an int in Python, not in the manifest.
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise InputFileError(f"tables file {path}: manifest key {key} = {value!r:.60} is not a JSON {kind.__name__}")
+    if manifest["scattering_orders"] < 1:
+        raise InputFileError(f"tables file {path}: manifest key scattering_orders = {manifest['scattering_orders']} is out of range; valid range is [1, ...]")
+    return manifest
 
 
 def _checksum(arrays: dict[str, np.ndarray]) -> str:

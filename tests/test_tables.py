@@ -50,3 +50,179 @@ def test_size_specifications():
         table_sizes("small,scattering_mu=33")
     with pytest.raises(OptionError, match="out of range"):
         table_sizes("small,scattering_r=1")
+
+
+# ------------------------------------------------------------------------------ validated on load
+def rewritten(path, tmp_path, change):
+    """A copy of the tables file at `path` with `change(arrays, manifest)` applied and its checksum recomputed."""
+    import json
+
+    from atmos_warp.tables import _checksum
+
+    with np.load(path) as data:
+        arrays = {name: data[name] for name in data.files if name != "checksum_sha256"}
+    manifest = json.loads(arrays["manifest_json"].tobytes().decode())
+    change(arrays, manifest)
+    arrays["manifest_json"] = np.frombuffer(json.dumps(manifest).encode(), dtype=np.uint8)
+    arrays["checksum_sha256"] = np.frombuffer(_checksum(arrays).encode(), dtype=np.uint8)
+    out = tmp_path / "crafted.npz"
+    np.savez(out, **arrays)
+    return out
+
+
+@pytest.fixture
+def saved(tables, tmp_path):
+    path = tmp_path / "tables.npz"
+    tables.save(path)
+    return path
+
+
+def set_value(name, index, value):
+    def change(arrays, manifest):
+        arrays[name] = arrays[name].copy()
+        arrays[name][index] = value
+
+    return change
+
+
+@pytest.mark.parametrize(
+    "change,words",
+    [
+        (set_value("scattering", (1, 2, 3, 4, 0), np.nan), ["table scattering", "NaN"]),
+        (set_value("irradiance", (0, 0, 1), np.inf), ["table irradiance", "infinite"]),
+        (set_value("transmittance", (3, 3, 2), 1.5), ["table transmittance", "1.5", "energy bound 1"]),
+        (set_value("single_mie_scattering", (0, 0, 0, 0, 1), -0.5), ["table single_mie_scattering", "negative"]),
+        (set_value("scattering", (0, 0, 0, 0, 1), 1.9e10), ["table scattering", "1.9e+10", "550 nm", "energy bound"]),
+    ],
+)
+def test_a_table_with_impossible_values_is_refused_even_with_its_checksum_recomputed(saved, tmp_path, change, words):
+    crafted = rewritten(saved, tmp_path, change)
+    with pytest.raises(InputFileError) as error:
+        AtmosphereTables.load(crafted)
+    for word in [str(crafted), *words]:
+        assert word in str(error.value)
+
+
+def test_arrays_that_do_not_match_their_manifest_are_refused(saved, tmp_path):
+    def fewer_rows(arrays, manifest):
+        arrays["scattering"] = arrays["scattering"][:2].copy()
+
+    def other_sizes(arrays, manifest):
+        manifest["sizes"]["irradiance_mu_s"] = 32
+
+    def one_wavelength_less(arrays, manifest):
+        arrays["transmittance"] = arrays["transmittance"][..., :2].copy()
+
+    for change, name in ((fewer_rows, "scattering"), (other_sizes, "irradiance"), (one_wavelength_less, "transmittance")):
+        crafted = rewritten(saved, tmp_path, change)
+        with pytest.raises(InputFileError, match=f"{crafted}: table {name} has shape"):
+            AtmosphereTables.load(crafted)
+
+
+@pytest.mark.parametrize(
+    "change,words",
+    [
+        (lambda arrays, manifest: manifest.pop("sizes"), ["manifest without sizes"]),
+        (lambda arrays, manifest: manifest.pop("scattering_orders"), ["manifest without scattering_orders"]),
+        (lambda arrays, manifest: manifest["parameters"].pop("mu_s_min"), ["manifest", "missing key(s) mu_s_min"]),
+        (lambda arrays, manifest: manifest.update(scattering_orders="4"), ["scattering_orders = '4'", "not a JSON int"]),
+        (lambda arrays, manifest: manifest.update(scattering_orders=True), ["scattering_orders = True"]),
+        (lambda arrays, manifest: manifest.update(scattering_orders=0), ["scattering_orders = 0", "out of range"]),
+        (lambda arrays, manifest: manifest.update(sizes=[1, 2]), ["sizes = [1, 2]", "not a JSON dict"]),
+        (lambda arrays, manifest: manifest["sizes"].update(colour=3), ["unknown sizes colour"]),
+        (lambda arrays, manifest: manifest["sizes"].update(scattering_r=1), ["scattering_r = 1", "valid range"]),
+        (lambda arrays, manifest: manifest["parameters"].update(mie_phase_g=2), ["mie_phase_g = 2.0", "(-1, 1)"]),
+        (lambda arrays, manifest: manifest.update(timings_s=3), ["timings_s = 3"]),
+    ],
+)
+def test_a_manifest_missing_keys_or_crafted_is_refused_in_one_line(saved, tmp_path, change, words):
+    crafted = rewritten(saved, tmp_path, change)
+    with pytest.raises(InputFileError) as error:
+        AtmosphereTables.load(crafted)
+    message = str(error.value)
+    assert "\n" not in message and str(crafted) in message
+    for word in words:
+        assert word in message
+
+
+def test_a_manifest_that_is_not_json_is_refused(saved, tmp_path):
+    from atmos_warp.tables import _checksum
+
+    with np.load(saved) as data:
+        arrays = {name: data[name] for name in data.files if name != "checksum_sha256"}
+    arrays["manifest_json"] = np.frombuffer(b"[" * 100000, dtype=np.uint8)
+    arrays["checksum_sha256"] = np.frombuffer(_checksum(arrays).encode(), dtype=np.uint8)
+    crafted = tmp_path / "deep.npz"
+    np.savez(crafted, **arrays)
+    with pytest.raises(InputFileError, match="manifest that is not JSON"):
+        AtmosphereTables.load(crafted)
+
+
+def test_tables_out_of_their_energy_bounds_are_never_saved(tables, tmp_path):
+    import dataclasses
+
+    from atmos_warp.errors import ParameterError
+
+    broken = dataclasses.replace(tables)  # validated on construction
+    broken.irradiance = broken.irradiance * 1e6
+    with pytest.raises(ParameterError, match="table irradiance reaches .* above its energy bound"):
+        broken.save(tmp_path / "broken.npz")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ParameterError, match="not physical"):
+        dataclasses.replace(tables, scattering=tables.scattering * np.float32(1e6))
+
+
+# ------------------------------------------------------------------------------ what the sizes can integrate
+def test_the_energy_bounds_hold_the_earth_with_room_and_follow_the_derivation():
+    from atmos_warp.tables import QUADRATURE_ALLOWANCE, energy_bounds
+
+    e = earth()
+    bounds = energy_bounds(e, orders=4)
+    solar = np.array(e.solar_irradiance_w_m2_nm)
+    np.testing.assert_allclose(bounds["single_mie_scattering"], solar)
+    np.testing.assert_allclose(bounds["transmittance"], 1.0)
+    # g = 0.8: the Cornette-Shanks peak 3 / (4 pi) (1 + g) / ((2 + g^2)(1 - g)^2) is the largest phase value.
+    peak = 3 / (4 * np.pi) * 1.8 / (2.64 * 0.04)
+    np.testing.assert_allclose(bounds["scattering"], solar * (1 + 3 * peak * 16 * np.pi / 3))
+    np.testing.assert_allclose(bounds["irradiance"], solar * np.pi * 3 * peak)
+    assert energy_bounds(e, orders=1)["irradiance"].max() == 0.0
+    assert QUADRATURE_ALLOWANCE == 6.0
+
+
+def test_an_atmosphere_too_dense_for_the_integrals_is_refused_naming_the_key_and_its_range():
+    from atmos_warp.errors import ParameterError
+    from atmos_warp.tables import MAX_OPTICAL_DEPTH_PER_STEP, check_integration_accuracy, largest_step_optical_depth
+
+    e = earth()
+    # Earth: 4.1 per step at the tiny size, 1.3 at Bruneton's (50 intervals of 35 km on the longest ray).
+    longest_ray_m = 2 * np.sqrt(6_420_000.0**2 - 6_360_000.0**2)
+    extinction_at_440_nm = 3.31e-5 + 4.44e-6 + 8.5017e-8
+    assert largest_step_optical_depth(e, table_sizes("tiny")) == pytest.approx(extinction_at_440_nm * longest_ray_m / 16, rel=1e-4)
+    check_integration_accuracy(e, "tiny")
+    dense = e.replace(rayleigh_scattering_per_m=1e-2, rayleigh_scale_height_m=1e6)
+    with pytest.raises(ParameterError) as error:
+        check_integration_accuracy(dense, "bruneton")
+    message = str(error.value)
+    for words in ("rayleigh_scattering_per_m = 0.01", "50 intervals", "optical depth 350", "valid range is [0, 0.000279]",
+                  "single_scattering_intervals=1753"):
+        assert words in message
+    # At the largest value of the range the check accepts, and just above it refuses.
+    allowed = MAX_OPTICAL_DEPTH_PER_STEP / (longest_ray_m / 50) - 4.44e-6 - 8.5017e-8
+    check_integration_accuracy(e.replace(rayleigh_scattering_per_m=[5.8e-6, 1.36e-5, allowed * 0.999]), "bruneton")
+    with pytest.raises(ParameterError):
+        check_integration_accuracy(e.replace(rayleigh_scattering_per_m=[5.8e-6, 1.36e-5, allowed * 1.01]), "bruneton")
+    # With enough intervals the same atmosphere is integrable.
+    check_integration_accuracy(dense, "tiny,single_scattering_intervals=1753,multiple_scattering_intervals=1753")
+
+
+def test_the_dense_atmosphere_of_the_issue_is_refused_by_the_cache_and_its_tables_never_exist(tmp_path):
+    from atmos_warp.cache import cached_tables
+    from atmos_warp.errors import ParameterError
+
+    dense = earth().replace(rayleigh_scattering_per_m=1e-2, rayleigh_scale_height_m=1e6)
+    with pytest.raises(ParameterError, match="too dense"):
+        cached_tables(dense, "tiny", 2, folder=tmp_path)
+    assert list(tmp_path.iterdir()) == []
+    # Computed anyway (bypassing the check), they are caught by the energy bounds: 1e10 from a sun of 1.9.
+    with pytest.raises(ParameterError, match="not physical: table scattering reaches .*e\\+1"):
+        precompute_tables(dense, "tiny", orders=4)
