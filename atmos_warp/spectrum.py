@@ -138,6 +138,25 @@ def _as_wavelengths(wavelengths_nm) -> np.ndarray:
     return wavelengths
 
 
+def check_colour_wavelengths(wavelengths_nm) -> np.ndarray:
+    """The wavelengths as for `_as_wavelengths`, refused (ParameterError) if none is in [360, 830] nm.
+
+    Outside that range the colour matching functions are 0, so a colour of such samples would be
+    made entirely by the reconstruction's extrapolation (held constant, or lambda^-3: a bright
+    blue sky from infrared samples). Every conversion to XYZ, sRGB or luminance calls this;
+    commands that make colour can call it up front. Radiance itself has no such limit.
+    """
+    wavelengths = _as_wavelengths(wavelengths_nm)
+    inside = (wavelengths >= CIE_MIN_WAVELENGTH_NM) & (wavelengths <= CIE_MAX_WAVELENGTH_NM)
+    if not inside.any():
+        raise ParameterError(
+            f"wavelengths_nm = {[float(w) for w in wavelengths]} has no sample in the colour matching range "
+            f"[{CIE_MIN_WAVELENGTH_NM:g}, {CIE_MAX_WAVELENGTH_NM:g}] nm; colour output (images, previews, colour "
+            "fits) needs at least one"
+        )
+    return wavelengths
+
+
 def _as_spectra(radiance, wavelengths: np.ndarray) -> np.ndarray:
     """`radiance` as a float array whose last axis has one value per wavelength."""
     spectra = np.asarray(radiance, dtype=np.float64)
@@ -230,9 +249,10 @@ def spectral_radiance_to_xyz_matrix(wavelengths_nm, method: str | None = None) -
     The wavelengths may be in any order and spacing; the columns follow their order. XYZ is
     without the 683 lm/W factor. `method` (default: `conversion_method(wavelengths_nm)`)
     selects the plain integral ("cie-integral") or the lambda^-3 reconstruction of sparse
-    sky samples ("sparse-lambda-3").
+    sky samples ("sparse-lambda-3"). At least one wavelength must be in [360, 830] nm
+    (`check_colour_wavelengths`).
     """
-    wavelengths = _as_wavelengths(wavelengths_nm)
+    wavelengths = check_colour_wavelengths(wavelengths_nm)
     method = _checked_method(wavelengths, method)
     lambda_power = 0.0 if method == CIE_INTEGRAL_METHOD else SKY_LAMBDA_POWER
     return _xyz_matrix(tuple(float(w) for w in wavelengths), lambda_power).copy()
@@ -246,9 +266,10 @@ def three_wavelength_to_linear_srgb_matrix(wavelengths_nm, lambda_power: float =
     CMFs. p = -3 (the default) is Bruneton's law for sky light: a lambda^-3 spectrum comes out
     exactly, and a lambda^-4 (Rayleigh) one within about 0.002 in chromaticity. Use
     `lambda_power=0` for direct sunlight, whose spectrum has no such slope (Bruneton's sun
-    factors also use 0). Works for any number of samples, one included.
+    factors also use 0). Works for any number of samples, one included, if one at least is in
+    [360, 830] nm (`check_colour_wavelengths`).
     """
-    wavelengths = _as_wavelengths(wavelengths_nm)
+    wavelengths = check_colour_wavelengths(wavelengths_nm)
     lambda_power = float(lambda_power)
     if not np.isfinite(lambda_power):
         raise ParameterError(f"lambda_power = {lambda_power!r} must be a finite number")
@@ -258,8 +279,10 @@ def three_wavelength_to_linear_srgb_matrix(wavelengths_nm, lambda_power: float =
 def spectral_radiance_to_linear_srgb_matrix(wavelengths_nm, method: str | None = None) -> np.ndarray:
     """The (3, n) matrix from radiance at `wavelengths_nm` to linear sRGB: XYZ_TO_SRGB @ M_xyz.
 
-    The method is picked by `conversion_method` unless given, as in
-    `spectral_radiance_to_xyz_matrix`.
+    The one conversion from an atmosphere's wavelengths (any order, any number) to colour that
+    every image, preview and colour fit uses. The method is picked by `conversion_method` unless
+    given, as in `spectral_radiance_to_xyz_matrix`; wavelengths with no sample in [360, 830] nm
+    are refused (`check_colour_wavelengths`).
     """
     return XYZ_TO_LINEAR_SRGB @ spectral_radiance_to_xyz_matrix(wavelengths_nm, method)
 

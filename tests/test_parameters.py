@@ -85,3 +85,18 @@ def test_unknown_and_missing_keys_are_named(tmp_path):
 
 def test_every_key_is_in_the_json():
     assert list(json.loads(earth().to_json())) == list(KEYS)
+
+
+def test_the_json_and_the_wavelengths_option_accept_one_range():
+    from app.options import parse_wavelengths
+    from atmos_warp.errors import OptionError
+    from atmos_warp.parameters import WAVELENGTH_RANGE_NM
+
+    low, high = WAVELENGTH_RANGE_NM
+    assert parse_wavelengths(f"{low:g},2500,{high:g}") == (low, 2500.0, high)
+    assert earth((550.0, 2500.0, high)).wavelengths_nm == (550.0, 2500.0, high)
+    for outside in (low - 1, high + 1):
+        with pytest.raises(OptionError, match=r"\[100, 3000\] nm"):
+            parse_wavelengths(f"550,{outside:g}")
+        with pytest.raises(ParameterError, match=r"wavelengths_nm .* valid range is \[100, 3000\]"):
+            earth().replace(wavelengths_nm=[550.0, 600.0, outside])

@@ -247,3 +247,25 @@ def test_three_measured_wavelengths_give_the_colour_of_the_measured_sky():
     chromaticity_error = np.abs(spectrum.xyz_to_chromaticity(xyz) - spectrum.xyz_to_chromaticity(measured))
     assert chromaticity_error.max() < 0.015
     np.testing.assert_allclose(xyz[:, 1], measured[:, 1], rtol=0.04)
+
+
+# --------------------------------------------------------------------- wavelengths without colour
+@pytest.mark.parametrize("wavelengths", [[900.0, 1600.0, 2500.0], [850.0], [100.0, 200.0, 300.0, 359.0]])
+def test_wavelengths_with_no_sample_in_the_colour_matching_range_make_no_colour(wavelengths):
+    # Before, infrared samples gave a bright blue sky (the lambda^-3 extrapolation into the visible).
+    for convert in (
+        spectrum.spectral_radiance_to_linear_srgb_matrix,
+        spectrum.spectral_radiance_to_xyz_matrix,
+        spectrum.three_wavelength_to_linear_srgb_matrix,
+        lambda w: spectrum.luminance_cd_m2(np.ones(len(w)), w),
+    ):
+        with pytest.raises(ParameterError) as error:
+            convert(wavelengths)
+        assert "no sample in the colour matching range [360, 830] nm" in str(error.value)
+        assert str(wavelengths[0]) in str(error.value)
+
+
+def test_one_sample_inside_the_colour_matching_range_is_enough():
+    assert spectrum.check_colour_wavelengths([830.0, 900.0, 2500.0]).tolist() == [830.0, 900.0, 2500.0]
+    matrix = spectrum.spectral_radiance_to_linear_srgb_matrix([360.0, 1000.0])
+    assert np.all(np.isfinite(matrix))
