@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from atmos_warp.errors import AtmosWarpError, OptionError
+from atmos_warp.interrupts import exit_status, handle_stopping_signals, raise_if_stopped, signal_name, stopping_signal_behind
 
 from . import demo, fit_command, render_command
 from .options import (
@@ -29,7 +30,6 @@ from .options import (
 )
 
 EXIT_USER_ERROR = 2
-EXIT_INTERRUPTED = 130
 
 
 # ------------------------------------------------------------------------------ commands
@@ -131,16 +131,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    handle_stopping_signals()  # SIGTERM and SIGHUP stop it as Ctrl-C does
+    command = "atmos-warp"
     try:
+        args = build_parser().parse_args(argv)
+        command = f"atmos-warp {args.command}"
         args.handler(args)
+        raise_if_stopped()  # a signal whose exception a library swallowed
     except AtmosWarpError as error:
-        print(f"atmos-warp {args.command}: error: {error}", file=sys.stderr)
+        print(f"{command}: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print(f"atmos-warp {args.command}: interrupted; no partial output was left", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except BaseException as error:  # noqa: BLE001 - a stopping signal, perhaps wrapped by a library
+        stopping = stopping_signal_behind(error)
+        if stopping is None:
+            raise
+        print(f"{command}: interrupted ({signal_name(stopping)}); no partial output was left", file=sys.stderr)
+        return exit_status(stopping)
     return 0
 
 

@@ -1,7 +1,8 @@
 """Atomic file output: write to a temporary name in the same folder, then rename.
 
-A reader (or a crash, or Ctrl-C) never sees a half-written file: either the old file or the
-complete new one is there. Every output of the project goes through `atomic_output`.
+A reader (or a crash, or Ctrl-C, SIGTERM, SIGHUP: atmos_warp.interrupts) never sees a
+half-written file: either the old file or the complete new one is there. Every output of the
+project goes through `atomic_output`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import tempfile
 from pathlib import Path
 
 from .errors import InputFileError
+from .interrupts import raise_if_stopped, stopping_signals_blocked
 
 
 def ensure_writable_folder(path: str | os.PathLike) -> Path:
@@ -36,18 +38,24 @@ def atomic_output(path: str | os.PathLike, suffix: str | None = None):
     target = Path(path).expanduser()
     folder = ensure_writable_folder(target)
     suffix = target.suffix if suffix is None else suffix
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".partial{suffix}", dir=folder)
-    os.close(descriptor)
+    temporary = None
     try:
+        # Blocked, a stopping signal (atmos_warp.interrupts) cannot fall between the file's creation
+        # and `temporary` naming it, where the cleanup below would not know the file.
+        with stopping_signals_blocked():
+            descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".partial{suffix}", dir=folder)
+            os.close(descriptor)
         yield Path(temporary)
+        raise_if_stopped()  # a stopping signal swallowed meanwhile: do not commit
         # mkstemp makes the file private (0600); give the output ordinary permissions.
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(temporary, 0o666 & ~umask)
         os.replace(temporary, target)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
+        if temporary is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(temporary)
         raise
 
 

@@ -18,6 +18,7 @@ in the main process; the launches it records call back into the splitter.
 from __future__ import annotations
 
 import atexit
+import itertools
 import os
 import pickle
 import subprocess
@@ -28,9 +29,21 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .interrupts import ignore_stopping_signals, raise_if_stopped, stopping_signals_blocked
+
 _WARP_DTYPES = {"vec2": wp.vec2, "vec3": wp.vec3, "vec4": wp.vec4, "float32": wp.float32, "int32": wp.int32}
 _COMPONENTS = {"vec2": 2, "vec3": 3, "vec4": 4, "float32": 1, "int32": 1}
 _NUMPY_OF = {"vec2": np.float32, "vec3": np.float32, "vec4": np.float32, "float32": np.float32, "int32": np.int32}
+
+#: Segment names start with this and the owner's process id (/dev/shm/atmos_warp_<pid>_<n>), so
+#: that a leftover segment names the process that left it (tests/test_interrupt.py looks for them).
+SEGMENT_PREFIX = "atmos_warp_"
+_segment_numbers = itertools.count()
+
+
+def segment_name_prefix(pid: int | None = None) -> str:
+    """The start of the names of the shared-memory segments process `pid` (default: this one) creates."""
+    return f"{SEGMENT_PREFIX}{os.getpid() if pid is None else pid}_"
 
 
 def _dtype_name(dtype) -> str:
@@ -43,10 +56,23 @@ def _dtype_name(dtype) -> str:
     raise TypeError(f"no shared-memory support for Warp dtype {dtype}")
 
 
+def _start_resource_tracker_deaf_to_hangups() -> None:
+    """Start multiprocessing's resource tracker (if not running) so that SIGHUP does not kill it.
+
+    The tracker is a process of our process group that unlinks the segments of a process killed
+    outright (SIGKILL). It ignores SIGINT and SIGTERM but not SIGHUP, which a closed terminal sends
+    to the whole group: it would die, and our own unlinking would then make its relaunched successor
+    print a traceback about names it never saw. Started with the signal blocked, it keeps it blocked.
+    """
+    with stopping_signals_blocked():
+        resource_tracker.ensure_running()
+
+
 class SharedArrays:
     """Allocates Warp arrays in shared memory and describes them for the worker."""
 
     def __init__(self) -> None:
+        _start_resource_tracker_deaf_to_hangups()
         self._segments: list[shared_memory.SharedMemory] = []
         self._descriptions: dict[int, tuple] = {}
         atexit.register(self.release)
@@ -56,8 +82,11 @@ class SharedArrays:
         shape = tuple(int(n) for n in np.atleast_1d(shape))
         numpy_shape = shape + ((_COMPONENTS[name],) if _COMPONENTS[name] > 1 else ())
         nbytes = max(int(np.prod(numpy_shape)) * np.dtype(_NUMPY_OF[name]).itemsize, 1)
-        segment = shared_memory.SharedMemory(create=True, size=nbytes)
-        self._segments.append(segment)
+        # A stopping signal between the creation and the bookkeeping would leave the segment behind.
+        with stopping_signals_blocked():
+            segment_name = f"{segment_name_prefix()}{next(_segment_numbers)}"
+            segment = shared_memory.SharedMemory(create=True, size=nbytes, name=segment_name)
+            self._segments.append(segment)
         view = np.ndarray(numpy_shape, dtype=_NUMPY_OF[name], buffer=segment.buf)
         view[...] = 0 if values is None else np.asarray(values).reshape(numpy_shape)
         array = wp.array(view, dtype=dtype, device="cpu", copy=False)
@@ -84,12 +113,13 @@ class SharedArrays:
 
     def release(self) -> None:
         """Unlink the segments' names; each mapping lives on as long as its array does."""
-        for segment in self._segments:
-            try:
-                segment.unlink()
-            except FileNotFoundError:
-                pass
-        self._segments.clear()
+        with stopping_signals_blocked():  # all of them, even if a signal arrives meanwhile
+            for segment in self._segments:
+                try:
+                    segment.unlink()
+                except FileNotFoundError:
+                    pass
+            self._segments.clear()
 
 
 class _PipeConnection:
@@ -156,10 +186,9 @@ def _worker_main(connection) -> None:
 
 def _serve_on_standard_streams() -> None:
     """Entry point of the worker subprocess; its stdout carries only the protocol."""
-    import signal
-
-    # Ctrl-C reaches the whole process group; the main process handles it and closes us.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C, kill and a closed terminal reach the whole process group; the main process handles
+    # them and stops us (or, killed outright, closes our stdin, and we end at its EOF).
+    ignore_stopping_signals()
     protocol_out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # anything printed (Warp's messages) goes to stderr instead
     _worker_main(_PipeConnection(sys.stdin.buffer, protocol_out))
@@ -174,9 +203,12 @@ class RowSplitter:
         package_parent = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_parent, env.get("PYTHONPATH")]))
-        self._process = subprocess.Popen(
-            [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
-        )
+        # Started with the stopping signals blocked, so that one reaching the process group while it
+        # starts cannot kill it before it ignores them (they wait in ours, and arrive just after).
+        with stopping_signals_blocked():
+            self._process = subprocess.Popen(
+                [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
+            )
         self._connection = _PipeConnection(self._process.stdout, self._process.stdin)
         self._scratch: dict[tuple, wp.array] = {}
         self._broken = ""  # the kernel an interruption stopped, if any
@@ -198,6 +230,7 @@ class RowSplitter:
         `adj_inputs` this is Warp's adjoint launch of the kernel (adjoint=True), and
         `adj_accumulated` indexes the adjoint arrays it adds into.
         """
+        raise_if_stopped()  # a stopping signal swallowed (atmos_warp.interrupts): stop here
         rows = dim[0]
         half = rows // 2
         worker_dim = (rows - half,) + tuple(dim[1:])
