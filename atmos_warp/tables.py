@@ -3,6 +3,12 @@
 The arrays are float32, channel last, one channel per wavelength; their axes are documented in
 docs/conventions.md (Bruneton's layout: `scattering` reshapes to his 3D texture). The manifest
 says everything an engine needs to sample them: sizes, parametrization, units, the parameters.
+
+Tables are never trusted: every AtmosphereTables checks on construction (and again before it is
+saved) that its arrays have the shapes of its sizes and are finite and within energy bounds
+derived below; a file is refused, naming it and the table, if its manifest lacks keys or is
+crafted. `check_integration_accuracy` refuses, before a precompute, an atmosphere too dense
+for the ray integrals of the sizes (the derivation is below too).
 """
 
 from __future__ import annotations
@@ -169,10 +175,10 @@ TABLE_NAMES = ("transmittance", "scattering", "single_mie_scattering", "irradian
 # one from the top that grazes the ground (L = 2 sqrt(R_top^2 - R^2)), has its steps of L / N
 # through the densest air. Measured at the 'tiny' texel counts against 400 intervals (the largest
 # error of each table over its largest value, 4 orders): Earth x = 1.3 (N = 50, Bruneton's) 3 %,
-# x = 4.1 (N = 16, 'tiny') 25 %; Earth with 8x the Rayleigh scattering x = 10 (N = 50) 26 %;
+# x = 4.1 (N = 16, 'tiny') 25 %; Earth with 8x the Rayleigh scattering x = 9.4 (N = 50) 26 %;
 # a haze of 100x Earth's aerosols (AOD 0.5) x = 17 (N = 50) 32 %, x = 52 (N = 16) 450 %;
-# 1000x x = 166 (N = 50) 1140 %. Over 60 random atmospheres at 'tiny' size, every one with x <= 10
-# stayed within 2.3 times the energy bounds below, while from x = 20 on they reached 60 times.
+# 1000x x = 157 (N = 50) 1140 %. Over 60 random atmospheres at 'tiny' size, every one with x <= 10
+# stayed within 2.3 times the energy bounds below, while beyond x = 20 they reached 60 times.
 # We refuse x above MAX_OPTICAL_DEPTH_PER_STEP.
 
 #: The most optical depth one integration step may cover (the step of the longest ray at the ground).

@@ -226,3 +226,17 @@ def test_the_dense_atmosphere_of_the_issue_is_refused_by_the_cache_and_its_table
     # Computed anyway (bypassing the check), they are caught by the energy bounds: 1e10 from a sun of 1.9.
     with pytest.raises(ParameterError, match="not physical: table scattering reaches .*e\\+1"):
         precompute_tables(dense, "tiny", orders=4)
+
+
+def test_a_cache_entry_with_nan_inside_is_rebuilt_not_used(tmp_path):
+    from atmos_warp.cache import cache_key, cached_tables
+
+    cache = tmp_path / "cache"
+    first = cached_tables(earth(), "tiny", 2, folder=cache)
+    entry = cache / f"{cache_key(earth(), table_sizes('tiny'), 2)}.npz"
+    rewritten(entry, tmp_path, set_value("scattering", (0, 1, 2, 3, 1), np.nan)).replace(entry)
+    messages = []
+    again = cached_tables(earth(), "tiny", 2, progress=messages.append, folder=cache)
+    assert any("cache entry unusable" in message and "NaN" in message for message in messages), messages
+    np.testing.assert_array_equal(again.scattering, first.scattering)
+    AtmosphereTables.load(entry)  # rebuilt
