@@ -177,12 +177,14 @@ TABLE_NAMES = ("transmittance", "scattering", "single_mie_scattering", "irradian
 # error of each table over its largest value, 4 orders): Earth x = 1.3 (N = 50, Bruneton's) 3 %,
 # x = 4.1 (N = 16, 'tiny') 25 %; Earth with 8x the Rayleigh scattering x = 9.4 (N = 50) 26 %;
 # a haze of 100x Earth's aerosols (AOD 0.5) x = 17 (N = 50) 32 %, x = 52 (N = 16) 450 %;
-# 1000x x = 157 (N = 50) 1140 %. Over 60 random atmospheres at 'tiny' size, every one with x <= 10
+# 1000x x = 157 (N = 50) 1140 %. Over 60 random atmospheres at 'tiny' size, every one with x <= 20
 # stayed within 2.3 times the energy bounds below, while beyond x = 20 they reached 60 times.
-# We refuse x above MAX_OPTICAL_DEPTH_PER_STEP.
+# We refuse x above MAX_OPTICAL_DEPTH_PER_STEP = 20: the tables stay bounded, not accurate (a haze
+# of AOD 0.12 is at x = 15 at the 'tiny' size, and its worst texels are off by tens of percent;
+# with Bruneton's 50 intervals x = 4.6). Accuracy needs a few units at most: raise the intervals.
 
 #: The most optical depth one integration step may cover (the step of the longest ray at the ground).
-MAX_OPTICAL_DEPTH_PER_STEP = 10.0
+MAX_OPTICAL_DEPTH_PER_STEP = 20.0
 
 #: The coefficient keys whose sum is the extinction at the reference altitude of each profile.
 _EXTINCTION_KEYS = ("rayleigh_scattering_per_m", "mie_extinction_per_m", "ozone_absorption_per_m")

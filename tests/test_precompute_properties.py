@@ -17,7 +17,7 @@ from atmos_warp.errors import ParameterError
 from atmos_warp.lookups import TableLookup
 from atmos_warp.parameters import earth, hillaire_earth
 from atmos_warp.precompute import precompute_tables
-from atmos_warp.tables import TABLE_NAMES, check_integration_accuracy, energy_bounds
+from atmos_warp.tables import QUADRATURE_ALLOWANCE, TABLE_NAMES, check_integration_accuracy, energy_bounds
 
 
 def log_uniform(low, high):
@@ -90,7 +90,8 @@ def test_random_in_range_atmospheres_are_refused_up_front_or_give_physical_table
     for name in TABLE_NAMES:
         array = getattr(tables, name)
         assert np.all(np.isfinite(array)) and np.all(array >= 0), name
-        assert np.all(array.reshape(-1, 3).max(axis=0) <= 6.0 * bounds[name] + 1e-6 * (name == "transmittance")), name
+        allowance = 1.0 + 1e-6 if name == "transmittance" else QUADRATURE_ALLOWANCE
+        assert np.all(array.reshape(-1, 3).max(axis=0) <= allowance * bounds[name]), name
     assert_physical_sky(tables)
 
 
@@ -100,7 +101,7 @@ earthlike_atmospheres = st.fixed_dictionaries(
         "rayleigh_scale_height_m": st.floats(4000, 12000),
         "mie_scale_height_m": st.floats(500, 5000),
         "rayleigh_scattering_per_m": per_wavelength(st.floats(1e-7, 4e-5)),
-        "mie_extinction_per_m": st.floats(0, 3e-5),
+        "mie_extinction_per_m": st.floats(0, 1.2e-4),  # aerosol optical depth up to 0.14 (H_M 1200 m) .. 0.6 (5000 m)
         "mie_single_scattering_albedo": st.floats(0.5, 1.0),
         "mie_phase_g": st.floats(-0.9, 0.95),
         "ozone_absorption_per_m": st.floats(0, 1e-5),

@@ -186,7 +186,7 @@ def test_the_energy_bounds_hold_the_earth_with_room_and_follow_the_derivation():
     np.testing.assert_allclose(bounds["scattering"], solar * (1 + 3 * peak * 16 * np.pi / 3))
     np.testing.assert_allclose(bounds["irradiance"], solar * np.pi * 3 * peak)
     assert energy_bounds(e, orders=1)["irradiance"].max() == 0.0
-    assert QUADRATURE_ALLOWANCE == 6.0
+    assert QUADRATURE_ALLOWANCE == 11.0
 
 
 def test_an_atmosphere_too_dense_for_the_integrals_is_refused_naming_the_key_and_its_range():
@@ -203,8 +203,8 @@ def test_an_atmosphere_too_dense_for_the_integrals_is_refused_naming_the_key_and
     with pytest.raises(ParameterError) as error:
         check_integration_accuracy(dense, "bruneton")
     message = str(error.value)
-    for words in ("rayleigh_scattering_per_m = 0.01", "50 intervals", "optical depth 350", "valid range is [0, 0.000279]",
-                  "single_scattering_intervals=1753"):
+    for words in ("rayleigh_scattering_per_m = 0.01", "50 intervals", "optical depth 350", "valid range is [0, 0.000565]",
+                  "single_scattering_intervals=877"):
         assert words in message
     # At the largest value of the range the check accepts, and just above it refuses.
     allowed = MAX_OPTICAL_DEPTH_PER_STEP / (longest_ray_m / 50) - 4.44e-6 - 8.5017e-8
@@ -212,7 +212,7 @@ def test_an_atmosphere_too_dense_for_the_integrals_is_refused_naming_the_key_and
     with pytest.raises(ParameterError):
         check_integration_accuracy(e.replace(rayleigh_scattering_per_m=[5.8e-6, 1.36e-5, allowed * 1.01]), "bruneton")
     # With enough intervals the same atmosphere is integrable.
-    check_integration_accuracy(dense, "tiny,single_scattering_intervals=1753,multiple_scattering_intervals=1753")
+    check_integration_accuracy(dense, "tiny,single_scattering_intervals=877,multiple_scattering_intervals=877")
 
 
 def test_the_dense_atmosphere_of_the_issue_is_refused_by_the_cache_and_its_tables_never_exist(tmp_path):
