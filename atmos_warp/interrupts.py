@@ -49,13 +49,17 @@ def _raise_once(signal_number: int, frame) -> None:
     raise StopSignal(signal_number)
 
 
+#: The unraisable hook before `handle_stopping_signals` (it gets every other unraisable exception).
+_previous_unraisable_hook = [sys.unraisablehook]
+
+
 def _swallowed(unraisable) -> None:
     """sys.unraisablehook: a StopSignal raised where Python cannot propagate it is recorded, not printed."""
     if isinstance(unraisable.exc_value, StopSignal):
         for stopping in STOPPING_SIGNALS:  # raised again by raise_if_stopped, and by the next signal
             signal.signal(stopping, _raise_once)
         return
-    sys.__unraisablehook__(unraisable)
+    _previous_unraisable_hook[0](unraisable)
 
 
 def handle_stopping_signals() -> None:
@@ -68,7 +72,9 @@ def handle_stopping_signals() -> None:
     if threading.current_thread() is not threading.main_thread():
         return
     _received.clear()
-    sys.unraisablehook = _swallowed
+    if sys.unraisablehook is not _swallowed:
+        _previous_unraisable_hook[0] = sys.unraisablehook
+        sys.unraisablehook = _swallowed
     for stopping in STOPPING_SIGNALS:
         signal.signal(stopping, _raise_once)
 

@@ -202,3 +202,50 @@ def test_sigterm_stops_the_demo_like_ctrl_c(tmp_path):
         lambda folder: ["demo", "-o", str(folder), "--table-size", "tiny", "--fit-size", "tiny"],
         tmp_path, lambda folder: [folder / "index.html"], seed=4, moments=(1.0, 30.0),
     )
+
+
+@pytest.fixture
+def stopping_signals_handled():
+    """handle_stopping_signals in this (pytest's) process, with its handlers and unraisable hook restored after."""
+    from atmos_warp import interrupts
+
+    saved = {number: signal.getsignal(number) for number in interrupts.STOPPING_SIGNALS}
+    hook = sys.unraisablehook
+    interrupts.handle_stopping_signals()
+    yield interrupts
+    for number, handler in saved.items():
+        signal.signal(number, handler)
+    sys.unraisablehook = hook
+    interrupts._received.clear()
+
+
+def test_a_stopping_signal_raises_stop_signal_once_with_the_shell_exit_status(stopping_signals_handled):
+    interrupts = stopping_signals_handled
+    with pytest.raises(interrupts.StopSignal) as stop:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1)  # the handler runs at the next bytecode
+    assert isinstance(stop.value, KeyboardInterrupt) and stop.value.signal_number == signal.SIGTERM
+    assert interrupts.exit_status(interrupts.stopping_signal_behind(stop.value)) == 143
+    assert interrupts.exit_status(interrupts.stopping_signal_behind(KeyboardInterrupt())) == 130
+    assert interrupts.exit_status(signal.SIGHUP) == 129
+    os.kill(os.getpid(), signal.SIGHUP)  # ignored during the cleanup of the first
+    time.sleep(0.1)
+    # A library that wraps the exception (JAX callbacks raise ValueError) still counts as stopped.
+    assert interrupts.stopping_signal_behind(ValueError("INTERNAL: CpuCallback error")) == signal.SIGTERM
+
+
+def test_a_stop_signal_swallowed_in_a_destructor_is_raised_again_before_any_output_is_committed(stopping_signals_handled, tmp_path):
+    interrupts = stopping_signals_handled
+    from atmos_warp.atomic_io import write_text_atomic
+
+    class Swallowing:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # bytecodes: the handler raises here, where Python can only ignore it
+                pass
+
+    Swallowing()
+    assert interrupts.stopping_signal_received() == signal.SIGTERM
+    with pytest.raises(interrupts.StopSignal):
+        write_text_atomic(tmp_path / "out.txt", "never")
+    assert list(tmp_path.iterdir()) == []
