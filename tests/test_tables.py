@@ -240,3 +240,17 @@ def test_a_cache_entry_with_nan_inside_is_rebuilt_not_used(tmp_path):
     assert any("cache entry unusable" in message and "NaN" in message for message in messages), messages
     np.testing.assert_array_equal(again.scattering, first.scattering)
     AtmosphereTables.load(entry)  # rebuilt
+
+
+def test_the_cli_refuses_a_crafted_tables_file_in_one_line_and_writes_nothing(tables, saved, tmp_path, capsys):
+    from app.cli import main
+
+    crafted = rewritten(saved, tmp_path, set_value("scattering", (1, 2, 3, 4, 0), np.nan))
+    queries = tmp_path / "q.csv"
+    queries.write_text("altitude_m,view_zenith_deg,sun_zenith_deg,azimuth_deg\n0,60,30,0\n")
+    out = tmp_path / "out" / "radiance.csv"
+    code = main(["radiance", "--preset", "earth", "--tables", str(crafted), "--orders", "2", "--in", str(queries), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and str(crafted) in err and "table scattering holds 1 NaN" in err
+    assert not out.exists()
