@@ -122,7 +122,10 @@ def check_stopped(code, err, signal_number, finished_outputs):
         assert f"interrupted ({signal.Signals(signal_number).name}); no partial output was left" in err, err
         assert "Traceback" not in err, err
         return "stopped"
-    if code == -signal_number:  # before main() installed the handler: Python was still importing
+    if code == -signal_number:
+        if all(path.exists() for path in finished_outputs):  # after its work, as Python shut down (handlers reset)
+            return "finished"
+        # before main() installed the handler: Python was still importing, nothing had begun
         assert "[atmos-warp" not in err, err
         return "before"
     assert code == 0, err
@@ -152,10 +155,13 @@ def signal_moments(arguments_of, tmp_path, outputs_of, seed, moments, signals=(s
             assert not outputs_of(folder)[0].exists(), err
     assert outcomes[0] == "stopped", outcomes  # the moment after the first progress line is always mid-work
     folder = tmp_path / "last"
-    result = subprocess.run([sys.executable, "-m", "app.cli", *arguments_of(folder)], env=env, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr
+    process = subprocess.Popen([sys.executable, "-m", "app.cli", *arguments_of(folder)], env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+    _, err = process.communicate(timeout=600)
+    assert process.returncode == 0, err
     for path in outputs_of(folder):
         assert path.exists(), path
+    assert_nothing_left(tmp_path, tmp_path / "cache", process.pid)
     return outcomes
 
 
