@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from atmos_warp.errors import AtmosWarpError, OptionError
+from atmos_warp.interrupts import exit_status, handle_stopping_signals, raise_if_stopped, signal_name, stopping_signal_behind
 
-from . import demo, fit_command, render_command
-from . import export_command
+from . import demo, export_command, fit_command, render_command
 from .options import (
     Parser,
     add_parameters_options,
@@ -34,7 +34,6 @@ from .options import (
 from .outputs import check_paths, output_path
 
 EXIT_USER_ERROR = 2
-EXIT_INTERRUPTED = 130
 
 
 # ------------------------------------------------------------------------------ commands
@@ -146,23 +145,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    handle_stopping_signals()  # SIGTERM and SIGHUP stop it as Ctrl-C does
+    command = "atmos-warp"
     try:
-        args = parser.parse_args(argv)
+        args = build_parser().parse_args(argv)
     except SystemExit as stop:  # --help (0) or a bad option (2, one line from argparse)
         return int(stop.code or 0)
+    command = f"atmos-warp {args.command}"
     try:
         args.handler(args)
+        raise_if_stopped()  # a signal whose exception a library swallowed
     except AtmosWarpError as error:
-        print(f"atmos-warp {args.command}: error: {error}", file=sys.stderr)
+        print(f"{command}: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
     except MemoryError:
-        print(f"atmos-warp {args.command}: error: out of memory; give smaller sizes (--size, --table-size) "
+        print(f"{command}: error: out of memory; give smaller sizes (--size, --table-size) "
               "or fewer wavelengths; no partial output was left", file=sys.stderr)
         return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print(f"atmos-warp {args.command}: interrupted; no partial output was left", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except BaseException as error:  # noqa: BLE001 - a stopping signal, perhaps wrapped by a library
+        stopping = stopping_signal_behind(error)
+        if stopping is None:
+            raise
+        print(f"{command}: interrupted ({signal_name(stopping)}); no partial output was left", file=sys.stderr)
+        return exit_status(stopping)
     return 0
 
 
