@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from atmos_warp.errors import AtmosWarpError, OptionError
+from atmos_warp.spectrum import check_colour_wavelengths
+from atmos_warp.tables import check_integration_accuracy
 from atmos_warp.interrupts import exit_status, handle_stopping_signals, raise_if_stopped, signal_name, stopping_signal_behind
 
 from . import demo, export_command, fit_command, render_command
@@ -60,6 +62,9 @@ def command_precompute(args: argparse.Namespace) -> None:
     check_paths({"--params": args.params}, {"-o": args.output}, {"--export-exr": (args.export_exr, is_exported_table_file)})
     parameters = load_parameters(args)
     sizes = check_tables_fit(args.table_size, parameters, args.orders, quiet=args.quiet)
+    check_integration_accuracy(parameters, sizes)  # as the table cache does, before the work
+    if args.export_exr:
+        check_colour_wavelengths(parameters.wavelengths_nm)  # the export's PNG previews are colour
     precomputation = AtmospherePrecomputation(parameters, sizes, args.orders, progress=progress_printer(args.quiet))
     tables = precomputation.run().tables()
     tables.save(args.output)

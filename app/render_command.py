@@ -15,6 +15,7 @@ import numpy as np
 
 from atmos_warp.cameras import PANORAMA_FRAMES
 from atmos_warp.errors import OptionError
+from atmos_warp.spectrum import check_colour_wavelengths
 
 from .options import SUN_ZENITH_DEG
 
@@ -104,6 +105,7 @@ def command_render(args: argparse.Namespace) -> None:
     except OptionError as error:  # the camera names its arguments; the user gave options
         raise OptionError(in_option_names(str(error))) from None
     parameters = load_parameters(args)
+    check_colour_wavelengths(parameters.wavelengths_nm)  # pictures are colour: refuse before any table work
     check_image_fits(width, height, parameters)
     orders = 1 if args.single_scattering else args.orders
     if not args.tables:
@@ -145,6 +147,7 @@ def command_preview(args: argparse.Namespace) -> None:
         raise OptionError("--offscreen needs -o FRAME.png")
     check_paths({"--params": args.params, "--tables": args.tables}, {"-o": args.output if args.offscreen else None})
     parameters = load_parameters(args)
+    check_colour_wavelengths(parameters.wavelengths_nm)  # pictures are colour: refuse before any table work
     if args.offscreen:
         check_image_fits(*parse_image_size(args.frame_size, "--frame-size"), parameters, "--frame-size")
     if not args.tables:
