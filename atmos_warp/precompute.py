@@ -35,6 +35,7 @@ from . import kernel_variants
 from .errors import OptionError
 from .parallel import RowSplitter, SharedArrays
 from .parameters import AtmosphereParameters
+from .reference import density_sphere_of_rows
 from .tables import AtmosphereTables, TableSizes, table_sizes
 
 #: parameters key -> row of the per-group `spectral` array
@@ -55,6 +56,9 @@ SCALAR_ENTRY_OF_KEY = {
     "ozone_width_m": 4,
 }
 MAX_ORDERS = 50
+#: The frames of the scattering density's direction grid: the sun's (two passes, the default) and
+#: the view's (Bruneton's single pass, kernels/multiple_scattering.py).
+DENSITY_FRAMES = ("sun", "view")
 
 ProgressCallback = Callable[[str], None]
 
@@ -92,9 +96,14 @@ class AtmospherePrecomputation:
         progress: ProgressCallback | None = None,
         workers: int | None = None,
         hand_written_adjoints: bool = True,
+        density_frame: str = "sun",
     ) -> None:
         if not isinstance(orders, (int, np.integer)) or not 1 <= orders <= MAX_ORDERS:
             raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
+        if density_frame not in DENSITY_FRAMES:
+            raise OptionError(f"density_frame {density_frame!r} is unknown; valid values are {', '.join(DENSITY_FRAMES)}")
+        # "sun": the two-pass density (kernels/scattering_density.py); "view": Bruneton's one pass.
+        self.density_frame = density_frame
         self.parameters = parameters
         self.sizes = table_sizes(sizes)
         self.orders = int(orders)
@@ -192,16 +201,7 @@ class AtmospherePrecomputation:
             self.groups.append(_ChannelGroup(channels, padded, self._array(spectral, k.precision.vec3r)))
 
         s = self.sizes
-        # Density sphere: theta_l = (l + 0.5) pi / n, phi_m = (m + 0.5) pi / n, m < 2n.
-        n_theta = s.density_sphere_samples
-        theta = (np.arange(n_theta) + 0.5) * math.pi / n_theta
-        phi = (np.arange(2 * n_theta) + 0.5) * math.pi / n_theta
-        real = k.precision.real
-        self.density_cos_thetas = self._array(np.cos(theta).astype(self.numpy_real), real, grad=False)
-        self.density_sin_thetas = self._array(np.sin(theta).astype(self.numpy_real), real, grad=False)
-        self.density_cos_phis = self._array(np.cos(phi).astype(self.numpy_real), real, grad=False)
-        self.density_sin_phis = self._array(np.sin(phi).astype(self.numpy_real), real, grad=False)
-        self.density_solid_angle_factor = real((math.pi / n_theta) ** 2)
+        self.set_density_sphere(s.density_sphere_samples)
         # Irradiance hemisphere: theta_j = (j + 0.5) pi / n, j < n/2; phi_i = (i + 0.5) pi / n, i < 2n.
         n_irr = s.irradiance_hemisphere_samples
         theta = (np.arange(n_irr // 2) + 0.5) * math.pi / n_irr
@@ -210,7 +210,23 @@ class AtmospherePrecomputation:
         directions = np.stack([np.cos(pp) * np.sin(tt), np.sin(pp) * np.sin(tt), np.cos(tt)], axis=-1).reshape(-1, 3)
         solid_angles = ((math.pi / n_irr) ** 2 * np.sin(tt)).reshape(-1)
         self.irradiance_directions = self._array(directions.astype(self.numpy_real), k.precision.vec3r, grad=False)
-        self.irradiance_solid_angles = self._array(solid_angles.astype(self.numpy_real), real, grad=False)
+        self.irradiance_solid_angles = self._array(solid_angles.astype(self.numpy_real), k.precision.real, grad=False)
+
+    def set_density_sphere(self, n_theta: int) -> None:
+        """The density's direction grid, n_theta x 2 n_theta (for both frames; see DENSITY_FRAMES)."""
+        k = self.k
+        real = k.precision.real
+        # Density sphere: theta_l = (l + 0.5) pi / n, phi_m = (m + 0.5) pi / n, m < 2n.
+        theta = (np.arange(n_theta) + 0.5) * math.pi / n_theta
+        phi = (np.arange(2 * n_theta) + 0.5) * math.pi / n_theta
+        self.density_cos_thetas = self._array(np.cos(theta).astype(self.numpy_real), real, grad=False)
+        self.density_sin_thetas = self._array(np.sin(theta).astype(self.numpy_real), real, grad=False)
+        self.density_cos_phis = self._array(np.cos(phi).astype(self.numpy_real), real, grad=False)
+        self.density_sin_phis = self._array(np.sin(phi).astype(self.numpy_real), real, grad=False)
+        self.density_solid_angle_factor = real((math.pi / n_theta) ** 2)
+        directions, solid_angles = density_sphere_of_rows(self.parameters, self.sizes.scattering_r, n_theta)
+        self.density_sun_frame_directions = self._array(directions.astype(self.numpy_real), k.precision.vec3r, grad=False)
+        self.density_sun_frame_solid_angles = self._array(solid_angles.astype(self.numpy_real), real, grad=False)
 
     # ------------------------------------------------------------------ stages
     def _timed(self, name: str, function: Callable[[], None]) -> None:
@@ -332,39 +348,50 @@ class AtmospherePrecomputation:
     def __exit__(self, *exc_info) -> None:
         self.close()
 
+    def _compute_view_phases(self) -> None:
+        """Phase factors towards each texel's view, for every sphere direction (depends on g only)."""
+        s = self.sizes
+        self.view_phases = self._zeros(
+            (s.scattering_r, s.scattering_mu, self.density_cos_thetas.shape[0] * self.density_cos_phis.shape[0]),
+            dtype=self.k.precision.vec2r,
+        )
+        self._launch_rows(
+            "view phase table",
+            "multiple_scattering",
+            "compute_view_phase_table",
+            self.view_phases.shape,
+            [
+                self.atmosphere,
+                self.scalars,
+                self.density_cos_thetas,
+                self.density_sin_thetas,
+                self.density_cos_phis,
+                self.density_solid_angle_factor,
+                s.scattering_nu,
+                s.scattering_mu_s,
+                self.view_phases,
+            ],
+            outputs=1,
+        )
+
+    def scattering_density(self, order: int, previous_order: wp.array, ground_irradiance: wp.array, group: int = 0) -> np.ndarray:
+        """J_order of one wavelength group from the given L_{order-1} and E_{order-2}, with the
+        current frame and density sphere (`set_density_sphere`); for tests and the quadrature study."""
+        if self.density_frame == "view":
+            self._compute_view_phases()
+        density = self._zeros(self.sizes.scattering_shape)
+        self._launch_density("scattering density", self.groups[group], order, previous_order, ground_irradiance, density)
+        return density.numpy()
+
     def _run_stages(self) -> None:
         s = self.sizes
         k = self.k
         atmosphere = self.atmosphere
         scattering_shape = s.scattering_shape
         n_groups = len(self.groups)
-        # Phase factors towards each texel's view, for every sphere direction (depends on g only).
-        self.view_phases = self._zeros(
-            (s.scattering_r, s.scattering_mu, self.density_cos_thetas.shape[0] * self.density_cos_phis.shape[0]),
-            dtype=k.precision.vec2r,
-        )
-        if self.orders >= 2:
-            self._timed(
-                "view phase table",
-                lambda: self._launch_rows(
-                    "view phase table",
-                    "multiple_scattering",
-                    "compute_view_phase_table",
-                    self.view_phases.shape,
-                    [
-                        atmosphere,
-                        self.scalars,
-                        self.density_cos_thetas,
-                        self.density_sin_thetas,
-                        self.density_cos_phis,
-                        self.density_solid_angle_factor,
-                        s.scattering_nu,
-                        s.scattering_mu_s,
-                        self.view_phases,
-                    ],
-                    outputs=1,
-                ),
-            )
+        self.view_phases = None
+        if self.orders >= 2 and self.density_frame == "view":
+            self._timed("view phase table", self._compute_view_phases)
         for index, group in enumerate(self.groups):
             label = "" if n_groups == 1 else f"wavelengths {index + 1}/{n_groups}: "
             a = group.arrays
@@ -450,6 +477,37 @@ class AtmospherePrecomputation:
 
     def _launch_density(self, label: str, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
         """J_order from L_{order-1} (`previous_order`; the single tables at order 2) and E_{order-2}."""
+        if self.density_frame == "view":
+            self._launch_density_in_view_frame(label, group, order, previous_order, ground_irradiance, density)
+            return
+        a = group.arrays
+        s = self.sizes
+        tables = [a["transmittance"], a["single_rayleigh"], a["single_mie"], previous_order, ground_irradiance]
+        directions = self.density_sun_frame_directions
+        incident = self._zeros((s.scattering_r, s.scattering_mu_s, directions.shape[1]))
+        self._launch_rows(
+            f"{label} (incident radiance)",
+            "scattering_density",
+            "compute_incident_radiance_grid",
+            incident.shape,
+            [self.atmosphere, group.spectral, self.scalars, *tables, directions, order, incident],
+            outputs=1,
+        )
+        reads = [self.atmosphere, group.spectral, self.scalars, incident, directions, self.density_sun_frame_solid_angles]
+        self._launch_rows_with_adjoint(
+            label,
+            "scattering_density",
+            "compute_scattering_density_from_incident_radiance",
+            density.shape,
+            [*reads, density],
+            1,
+            "scattering_density_from_incident_radiance_adjoint",
+            reads,
+            [group.spectral, self.scalars, incident],
+        )
+
+    def _launch_density_in_view_frame(self, label: str, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
+        """Bruneton's density: one pass, the direction grid in each texel's view frame."""
         a = group.arrays
         tables = [a["transmittance"], a["single_rayleigh"], a["single_mie"], previous_order, ground_irradiance]
         directions = [self.density_cos_thetas, self.density_sin_thetas, self.density_cos_phis, self.density_sin_phis]

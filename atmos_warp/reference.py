@@ -500,3 +500,87 @@ def vertical_optical_length_tent(center, width, thickness):
         return 0.5 * excess * (excess / half_width)
 
     return half_width - cut(half_width - center) - cut(center + half_width - thickness)
+
+
+# ============================================================================ scattering density
+#
+# The density J(r, mu, mu_s, nu) = integral L_in(omega_i) (beta_R rho_R P_R(omega . omega_i)
+# + beta_M rho_M P_M(omega . omega_i)) d omega_i by the midpoint rule on a (theta, phi) grid in
+# the frame of the sun (atmos_warp/kernels/scattering_density.py derives it): the incident
+# radiance L_in depends on the direction only through its zenith and its angle to the sun, so on
+# this grid it is one array per (r, mu_s), shared by every view (mu, nu).
+
+
+def sun_frame_sphere(n_theta: int, horizon_zenith_rad: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Directions (2 n^2, 3) and solid angles (2 n^2,) of the midpoint rule on the sphere.
+
+    In the frame where the sun is (sqrt(1 - mu_s^2), 0, mu_s); phi_m = (m + 1/2) pi / n (m < 2n),
+    d omega = d theta (pi / n) sin theta_l; direction l * 2n + m. Without a horizon, Bruneton's
+    theta_l = (l + 1/2) pi / n. With one, the zenith angle of the horizon theta_h splits the theta
+    range: the sky [0, theta_h] and the ground [theta_h, pi] get midpoint rules of their own, with
+    n_sky = round(n theta_h / pi) and n - n_sky samples. The incident radiance jumps at the
+    horizon (the sky above, the ground and the air in front of it below), and a midpoint rule
+    across a jump is only first order; on each side it is second order.
+    """
+    if horizon_zenith_rad is None:
+        theta = (np.arange(n_theta) + 0.5) * math.pi / n_theta
+        d_theta = np.full(n_theta, math.pi / n_theta)
+    else:
+        n_sky = min(max(int(round(n_theta * horizon_zenith_rad / math.pi)), 1), n_theta - 1)
+        n_ground = n_theta - n_sky
+        sky_step = horizon_zenith_rad / n_sky
+        ground_step = (math.pi - horizon_zenith_rad) / n_ground
+        theta = np.concatenate([(np.arange(n_sky) + 0.5) * sky_step, horizon_zenith_rad + (np.arange(n_ground) + 0.5) * ground_step])
+        d_theta = np.concatenate([np.full(n_sky, sky_step), np.full(n_ground, ground_step)])
+    phi = (np.arange(2 * n_theta) + 0.5) * math.pi / n_theta
+    tt, pp = np.meshgrid(theta, phi, indexing="ij")
+    directions = np.stack([np.sin(tt) * np.cos(pp), np.sin(tt) * np.sin(pp), np.cos(tt)], axis=-1).reshape(-1, 3)
+    solid_angles = (d_theta[:, None] * (math.pi / n_theta) * np.sin(tt)).reshape(-1)
+    return directions, solid_angles
+
+
+def scattering_texel_radii(params: AtmosphereParameters, size_r: int) -> np.ndarray:
+    """r at the scattering table's r texel centres: rho = H i / (size_r - 1), r = sqrt(rho^2 + R^2)
+    (Bruneton's mapping; kernels/geometry.py r_mu_mu_s_nu_from_scattering_uvwz)."""
+    bottom, top = params.bottom_radius_m, params.top_radius_m
+    rho = math.sqrt(top * top - bottom * bottom) * np.arange(size_r) / (size_r - 1)
+    return np.sqrt(rho * rho + bottom * bottom)
+
+
+def horizon_zenith_angle(params: AtmosphereParameters, r) -> np.ndarray:
+    """The zenith angle of the horizon at r: cos theta_h = -sqrt(1 - R^2 / r^2)."""
+    r = np.asarray(r, dtype=np.float64)
+    return np.arccos(-np.sqrt(np.maximum(1.0 - (params.bottom_radius_m / r) ** 2, 0.0)))
+
+
+def density_sphere_of_rows(params: AtmosphereParameters, size_r: int, n_theta: int) -> tuple[np.ndarray, np.ndarray]:
+    """`sun_frame_sphere` split at the horizon of each r row: (size_r, 2 n^2, 3), (size_r, 2 n^2)."""
+    grids = [sun_frame_sphere(n_theta, horizon) for horizon in horizon_zenith_angle(params, scattering_texel_radii(params, size_r))]
+    return np.stack([g[0] for g in grids]), np.stack([g[1] for g in grids])
+
+
+def view_in_sun_frame(mu, mu_s, nu) -> np.ndarray:
+    """The view direction (..., 3) in the frame where the sun is (sqrt(1 - mu_s^2), 0, mu_s)."""
+    mu, mu_s, nu = _as_float64(mu, mu_s, nu)
+    sun_x = np.sqrt(np.maximum(1.0 - mu_s * mu_s, 0.0))
+    safe = np.where(sun_x == 0.0, 1.0, sun_x)
+    x = np.where(sun_x == 0.0, 0.0, (nu - mu * mu_s) / safe)
+    y = np.sqrt(np.maximum(1.0 - x * x - mu * mu, 0.0))
+    return np.stack([x, y, mu], axis=-1)
+
+
+def scattering_density_from_incident_radiance(
+    params: AtmosphereParameters, r, mu, mu_s, nu, incident, directions, solid_angles
+) -> np.ndarray:
+    """J (..., C) from the incident radiance (..., K, C) on the sun-frame `directions` (..., K, 3)
+    with `solid_angles` (..., K) (e.g. those of `density_sphere_of_rows` at the texel's r row)."""
+    incident = np.asarray(incident, dtype=np.float64)
+    r, mu, mu_s, nu = _as_float64(r, mu, mu_s, nu)
+    cosine = np.einsum("...j,...kj->...k", view_in_sun_frame(mu, mu_s, nu), directions)
+    weighted = incident * np.asarray(solid_angles)[..., None]
+    with_rayleigh_phase = np.sum(weighted * rayleigh_phase(cosine)[..., None], axis=-2)
+    with_mie_phase = np.sum(weighted * mie_phase(params.mie_phase_g, cosine)[..., None], axis=-2)
+    altitude = r - params.bottom_radius_m
+    beta_rayleigh = params.array("rayleigh_scattering_per_m") * rayleigh_density(params, altitude)[..., None]
+    beta_mie = params.array("mie_scattering_per_m") * mie_density(params, altitude)[..., None]
+    return with_rayleigh_phase * beta_rayleigh + with_mie_phase * beta_mie

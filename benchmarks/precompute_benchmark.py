@@ -1,8 +1,12 @@
 """Benchmark of the precomputation: seconds per stage, forward, forward + backward, peak memory.
 
     .venv/bin/python benchmarks/precompute_benchmark.py [--sizes small,bruneton] [--wavelengths 3,47] [--orders 4]
+        [--frames view,sun] [--repeats 1]
 
-Prints one table (stage, size, wavelengths, seconds, ratio). The ratio of a stage is its share
+Prints one table (stage, frame, size, wavelengths, seconds, ratio). `--frames` runs the density
+in Bruneton's view frame (one pass, the old scheme) and/or the sun frame (two passes, the
+default), alternating per configuration and repeat, so that a busy machine slows both alike; with
+repeats the table holds medians. The ratio of a stage is its share
 of the forward time; of 'forward' the ratio to the 60 s target (Bruneton size, 3 wavelengths);
 of 'forward+backward' the ratio to the forward (target <= 4); of an adjoint stage its share of
 the backward; of 'backward/forward' the backward over the taped forward. Peak memory is the process's
@@ -34,7 +38,7 @@ def stage_totals(timings_s: dict[str, float]) -> dict[str, float]:
     return stages
 
 
-def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
+def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: str = "sun") -> dict:
     """Run in this process: one forward (and optionally forward + backward) precompute."""
     import resource
 
@@ -45,18 +49,18 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
 
     parameters = earth() if n_wavelengths == 3 else earth(SPECTRAL_WAVELENGTHS_NM[:n_wavelengths])
     # Compile (or load from the kernel cache) outside the timings.
-    AtmospherePrecomputation(parameters, "tiny", 2).run()
+    AtmospherePrecomputation(parameters, "tiny", 2, density_frame=frame).run()
     if backward:
-        AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True).run()
+        AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True, density_frame=frame).run()
     start = time.perf_counter()
-    forward = AtmospherePrecomputation(parameters, size, orders).run()
+    forward = AtmospherePrecomputation(parameters, size, orders, density_frame=frame).run()
     forward_s = time.perf_counter() - start
     result = {"forward_s": forward_s, "stages_s": stage_totals(forward.timings_s)}
     if backward:
         rng = np.random.default_rng(0)
         n = 1000
         start = time.perf_counter()
-        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True).run()
+        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True, density_frame=frame).run()
         radiance, _ = differentiable.sky_radiance(
             np.full(n, parameters.bottom_radius_m), rng.uniform(-1, 1, n), rng.uniform(-0.2, 1, n), rng.uniform(-1, 1, n)
         )
@@ -76,48 +80,85 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool) -> dict:
     return result
 
 
+def median_result(runs: list[dict]) -> dict:
+    """Entry by entry median of the runs (nested stage dicts too)."""
+    import statistics
+
+    first = runs[0]
+    out = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = {name: statistics.median(run[key][name] for run in runs) for name in value}
+        else:
+            out[key] = statistics.median(run[key] for run in runs)
+    return out
+
+
+def result_rows(result: dict, frame: str, size: str, n: int, backward: bool) -> list[tuple]:
+    rows = []
+    forward = result["forward_s"]
+    for stage, seconds in result["stages_s"].items():
+        rows.append((stage, frame, size, n, seconds, seconds / forward))
+    target = FORWARD_TARGET_S if size == "bruneton" else float("nan")
+    rows.append(("forward", frame, size, n, forward, forward / target))
+    if size == "bruneton" and n == 47:
+        rows.append(("forward vs Bruneton CPU reference (776 s)", frame, size, n, forward, forward / BRUNETON_CPU_REFERENCE_47_S))
+    if backward:
+        for stage, seconds in result["backward_stages_s"].items():
+            rows.append((f"adjoint of {stage}", frame, size, n, seconds, seconds / result["backward_s"]))
+        rows.append((f"taped forward ({result['workers']:.0f} processes)", frame, size, n, result["taped_forward_s"], result["taped_forward_s"] / forward))
+        rows.append(("forward+backward", frame, size, n, result["forward_backward_s"], result["forward_backward_s"] / forward))
+        rows.append(("backward/forward", frame, size, n, result["backward_s"], result["backward_s"] / result["taped_forward_s"]))
+    rows.append(("peak memory (MB)", frame, size, n, result["peak_rss_mb"], float("nan")))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="small,bruneton")
     parser.add_argument("--wavelengths", default="3,47")
     parser.add_argument("--orders", type=int, default=4)
     parser.add_argument("--no-backward", action="store_true")
+    parser.add_argument("--frames", default="view,sun", help="density frames to compare: view (Bruneton's one pass), sun (two passes)")
+    parser.add_argument("--repeats", type=int, default=1, help="runs per configuration and frame, alternating; medians are printed")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args()
     if args.child:
-        size, n, orders, backward = args.child.split(":")
-        print(json.dumps(measure(size, int(n), int(orders), backward == "1")))
+        size, n, orders, backward, frame = args.child.split(":")
+        print(json.dumps(measure(size, int(n), int(orders), backward == "1", frame)))
         return
     rows = []
     results = {}
     env = dict(os.environ, PYTHONPATH=str(REPOSITORY), WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache")))
+    frames = args.frames.split(",")
     for size in args.sizes.split(","):
         for n in (int(x) for x in args.wavelengths.split(",")):
             backward = not args.no_backward
-            child = f"{size}:{n}:{args.orders}:{int(backward)}"
-            output = subprocess.run(
-                [sys.executable, __file__, "--child", child], env=env, capture_output=True, text=True, check=True
-            ).stdout
-            result = json.loads(output.strip().splitlines()[-1])
-            results[f"{size}/{n}"] = result
-            forward = result["forward_s"]
-            for stage, seconds in result["stages_s"].items():
-                rows.append((stage, size, n, seconds, seconds / forward))
-            target = FORWARD_TARGET_S if size == "bruneton" else float("nan")
-            rows.append(("forward", size, n, forward, forward / target))
-            if size == "bruneton" and n == 47:
-                rows.append(("forward vs Bruneton CPU reference (776 s)", size, n, forward, forward / BRUNETON_CPU_REFERENCE_47_S))
-            if backward:
-                for stage, seconds in result["backward_stages_s"].items():
-                    rows.append((f"adjoint of {stage}", size, n, seconds, seconds / result["backward_s"]))
-                rows.append((f"taped forward ({result['workers']} processes)", size, n, result["taped_forward_s"], result["taped_forward_s"] / forward))
-                rows.append(("forward+backward", size, n, result["forward_backward_s"], result["forward_backward_s"] / forward))
-                rows.append(("backward/forward", size, n, result["backward_s"], result["backward_s"] / result["taped_forward_s"]))
-            rows.append(("peak memory (MB)", size, n, result["peak_rss_mb"], float("nan")))
-    print(f"{'stage':44s} {'size':9s} {'λ':>3s} {'seconds':>10s} {'ratio':>7s}")
-    for stage, size, n, seconds, ratio in rows:
-        print(f"{stage:44s} {size:9s} {n:3d} {seconds:10.2f} {ratio:7.2f}")
+            runs: dict[str, list[dict]] = {frame: [] for frame in frames}
+            for _ in range(args.repeats):
+                for frame in frames:  # alternating: old, new, old, new, ...
+                    child = f"{size}:{n}:{args.orders}:{int(backward)}:{frame}"
+                    output = subprocess.run(
+                        [sys.executable, __file__, "--child", child], env=env, capture_output=True, text=True, check=True
+                    ).stdout
+                    runs[frame].append(json.loads(output.strip().splitlines()[-1]))
+            for frame in frames:
+                result = median_result(runs[frame])
+                results[f"{size}/{n}/{frame}"] = {"median": result, "runs": runs[frame]}
+                rows.extend(result_rows(result, frame, size, n, backward))
+    if "view" in frames and "sun" in frames:
+        for size in args.sizes.split(","):
+            for n in (int(x) for x in args.wavelengths.split(",")):
+                old, new = (results[f"{size}/{n}/{frame}"]["median"] for frame in ("view", "sun"))
+                rows.append(("forward: view / sun (speed-up)", "", size, n, new["forward_s"], old["forward_s"] / new["forward_s"]))
+                if "forward_backward_s" in new:
+                    rows.append(
+                        ("forward+backward: view / sun", "", size, n, new["forward_backward_s"], old["forward_backward_s"] / new["forward_backward_s"])
+                    )
+    print(f"{'stage':44s} {'frame':5s} {'size':9s} {'λ':>3s} {'seconds':>10s} {'ratio':>7s}")
+    for stage, frame, size, n, seconds, ratio in rows:
+        print(f"{stage:44s} {frame:5s} {size:9s} {n:3d} {seconds:10.2f} {ratio:7.2f}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
 

@@ -20,7 +20,7 @@ vec3d = k.precision.vec3r
 @pytest.fixture(scope="module")
 def tiny_run():
     # A sun low enough, and albedo non-zero, for the ground and twilight branches to matter.
-    return AtmospherePrecomputation(earth(), "tiny", orders=3, precision="float64", workers=1).run()
+    return AtmospherePrecomputation(earth(), "tiny", orders=3, precision="float64", workers=1, density_frame="view").run()
 
 
 def differentiable_copy(array: wp.array) -> wp.array:
@@ -129,6 +129,29 @@ def test_single_scattering_adjoint_equals_warp_adjoint(tiny_run):
         inputs,
         zero_tables(run.sizes.scattering_shape, 2),
         k.single_scattering_adjoint.single_scattering_table_adjoint,
+        lambda cotangents: [*inputs, *cotangents],
+        differentiated,
+        differentiated,
+    )
+
+
+def test_two_pass_density_adjoint_equals_warp_adjoint(tiny_run):
+    """Pass 2 of the sun-frame density (kernels/scattering_density_adjoint.py); pass 1 keeps Warp's."""
+    run = tiny_run
+    s = run.sizes
+    directions = run.density_sun_frame_directions
+    incident = np.random.default_rng(11).uniform(0.1, 1.0, (s.scattering_r, s.scattering_mu_s, directions.shape[1], 3))
+    differentiated = {
+        "spectral": differentiable_copy(run.groups[0].spectral),
+        "scalars": differentiable_copy(run.scalars),
+        "incident": wp.array(incident, dtype=vec3d, device="cpu", requires_grad=True),
+    }
+    inputs = [run.atmosphere, *differentiated.values(), directions, run.density_sun_frame_solid_angles]
+    compare_with_warp_adjoint(
+        k.scattering_density.compute_scattering_density_from_incident_radiance,
+        inputs,
+        zero_tables(s.scattering_shape, 1),
+        k.scattering_density_adjoint.scattering_density_from_incident_radiance_adjoint,
         lambda cotangents: [*inputs, *cotangents],
         differentiated,
         differentiated,

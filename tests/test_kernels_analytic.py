@@ -126,10 +126,11 @@ def constant_table(shape, value):
     return wp.array(np.full(shape + (3,), value, dtype=np.float64), dtype=vec3d)
 
 
-def test_uniform_incoming_radiance_gives_density_beta_times_radiance(setup):
+@pytest.mark.parametrize("frame", ["view", "sun"])
+def test_uniform_incoming_radiance_gives_density_beta_times_radiance(frame):
     """J = L (beta_R rho_R + beta_M rho_M) when L is the same from every direction and the ground is black."""
     parameters = earth().replace(ground_albedo=0.0, mie_phase_g=0.0)
-    p = AtmospherePrecomputation(parameters, "tiny", orders=2, precision="float64")
+    p = AtmospherePrecomputation(parameters, "tiny", orders=2, precision="float64", density_frame=frame)
     shape = p.sizes.scattering_shape
     radiance = 0.7
     density = wp.zeros(shape, dtype=vec3d)
@@ -137,15 +138,26 @@ def test_uniform_incoming_radiance_gives_density_beta_times_radiance(setup):
     irradiance = constant_table((p.sizes.irradiance_r, p.sizes.irradiance_mu_s), 0.0)
     incoming = constant_table(shape, radiance)
     p.run()  # for its view phase table; the tables it computes are not used here
-    wp.launch(
-        k.multiple_scattering.compute_scattering_density_table,
-        dim=shape,
-        inputs=[
-            p.atmosphere, p.groups[0].spectral, p.scalars, transmittance, incoming, incoming, incoming, irradiance,
-            p.density_cos_thetas, p.density_sin_thetas, p.density_cos_phis, p.density_sin_phis,
-            p.view_phases, 3, density, 0,
-        ],
-    )
+    tables = [p.atmosphere, p.groups[0].spectral, p.scalars, transmittance, incoming, incoming, incoming, irradiance]
+    if frame == "view":
+        wp.launch(
+            k.multiple_scattering.compute_scattering_density_table,
+            dim=shape,
+            inputs=[
+                *tables, p.density_cos_thetas, p.density_sin_thetas, p.density_cos_phis, p.density_sin_phis,
+                p.view_phases, 3, density, 0,
+            ],
+        )
+    else:
+        directions = p.density_sun_frame_directions
+        incident = wp.zeros((shape[0], shape[3], directions.shape[1]), dtype=vec3d)
+        wp.launch(k.scattering_density.compute_incident_radiance_grid, dim=incident.shape, inputs=[*tables, directions, 3, incident, 0])
+        np.testing.assert_allclose(incident.numpy(), radiance, rtol=1e-12)
+        wp.launch(
+            k.scattering_density.compute_scattering_density_from_incident_radiance,
+            dim=shape,
+            inputs=[*tables[:3], incident, directions, p.density_sun_frame_solid_angles, density, 0],
+        )
     j = density.numpy()
     # r of each texel row, from the texture mapping
     rho = np.sqrt(parameters.top_radius_m**2 - parameters.bottom_radius_m**2) * np.arange(shape[0]) / (shape[0] - 1)

@@ -90,6 +90,55 @@ PhaseIntegrals = wp.types.matrix(shape=(2, 3), dtype=real)
 
 
 @wp.func
+def phase_integrals(with_rayleigh_phase: vec3r, with_mie_phase: vec3r) -> PhaseIntegrals:
+    return PhaseIntegrals(
+        with_rayleigh_phase[0],
+        with_rayleigh_phase[1],
+        with_rayleigh_phase[2],
+        with_mie_phase[0],
+        with_mie_phase[1],
+        with_mie_phase[2],
+    )
+
+
+@wp.func
+def incident_radiance_at_texel_r_mu_s(
+    atmosphere: Atmosphere,
+    g: real,
+    single_rayleigh: wp.array4d(dtype=vec3r),
+    single_mie: wp.array4d(dtype=vec3r),
+    multiple: wp.array4d(dtype=vec3r),
+    ground_irradiance: wp.array2d(dtype=vec3r),
+    order: int,
+    i_r: int,
+    i_mu_s: int,
+    r: real,
+    mu_s: real,
+    u_mu: real,
+    nu1: real,
+    ground: bool,
+    distance_to_ground: real,
+    reflected: vec3r,
+) -> vec3r:
+    """L_{order-1} arriving at the texel row (i_r, i_mu_s) from a direction of mu coordinate u_mu
+    and sun cosine nu1, plus the ground's reflection of E_{order-2} if the direction hits it
+    (`reflected`: the transmittance to the ground times albedo / pi)."""
+    u_nu = (nu1 + real(1.0)) / real(2.0)
+    incident = vec3r(real(0.0), real(0.0), real(0.0))
+    if order == 2:
+        incident = fetch_scattering_at_texel_r_mu_s(single_rayleigh, i_r, i_mu_s, u_mu, u_nu) * rayleigh_phase(
+            nu1
+        ) + fetch_scattering_at_texel_r_mu_s(single_mie, i_r, i_mu_s, u_mu, u_nu) * mie_phase(g, nu1)
+    else:
+        incident = fetch_scattering_at_texel_r_mu_s(multiple, i_r, i_mu_s, u_mu, u_nu)
+    if ground:
+        # normal . omega_s at the ground point x + d omega_i, |x + d omega_i| = R.
+        ground_mu_s = clamp_cosine((r * mu_s + distance_to_ground * nu1) / atmosphere.bottom_radius)
+        incident += wp.cw_mul(reflected, irradiance(atmosphere, ground_irradiance, atmosphere.bottom_radius, ground_mu_s))
+    return incident
+
+
+@wp.func
 def incident_radiance_phase_integrals(
     atmosphere: Atmosphere,
     spectral: wp.array(dtype=vec3r),
@@ -143,31 +192,14 @@ def incident_radiance_phase_integrals(
             omega_i_x = cos_phis[m] * sin_theta
             omega_i_y = sin_phis[m] * sin_theta
             nu1 = sun_x * omega_i_x + sun_y * omega_i_y + mu_s * cos_theta
-            u_nu = (nu1 + real(1.0)) / real(2.0)
-            incident = vec3r(real(0.0), real(0.0), real(0.0))
-            if order == 2:
-                incident = fetch_scattering_at_texel_r_mu_s(single_rayleigh, i_r, i_mu_s, u_mu, u_nu) * rayleigh_phase(
-                    nu1
-                ) + fetch_scattering_at_texel_r_mu_s(single_mie, i_r, i_mu_s, u_mu, u_nu) * mie_phase(g, nu1)
-            else:
-                incident = fetch_scattering_at_texel_r_mu_s(multiple, i_r, i_mu_s, u_mu, u_nu)
-            if ground:
-                # normal . omega_s at the ground point x + d omega_i, |x + d omega_i| = R.
-                ground_mu_s = clamp_cosine((r * mu_s + distance_to_ground * nu1) / atmosphere.bottom_radius)
-                incident += wp.cw_mul(
-                    reflected, irradiance(atmosphere, ground_irradiance, atmosphere.bottom_radius, ground_mu_s)
-                )
+            incident = incident_radiance_at_texel_r_mu_s(
+                atmosphere, g, single_rayleigh, single_mie, multiple, ground_irradiance, order, i_r, i_mu_s, r, mu_s,
+                u_mu, nu1, ground, distance_to_ground, reflected,
+            )
             phase = phases[i_r, i_mu, l * n_phi + m]
             with_rayleigh_phase += incident * phase[0]
             with_mie_phase += incident * phase[1]
-    return PhaseIntegrals(
-        with_rayleigh_phase[0],
-        with_rayleigh_phase[1],
-        with_rayleigh_phase[2],
-        with_mie_phase[0],
-        with_mie_phase[1],
-        with_mie_phase[2],
-    )
+    return phase_integrals(with_rayleigh_phase, with_mie_phase)
 
 
 @wp.kernel

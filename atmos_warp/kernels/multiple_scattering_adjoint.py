@@ -41,7 +41,7 @@ from .interpolation import (
     scatter_scattering,
     scatter_scattering_at_texel_r_mu_s,
 )
-from .multiple_scattering import PhaseIntegrals, sun_in_view_frame
+from .multiple_scattering import PhaseIntegrals, phase_integrals, sun_in_view_frame
 from .phase import mie_phase, mie_phase_derivative_g, rayleigh_phase
 from .precision import (
     GROUND_ALBEDO,
@@ -235,14 +235,35 @@ def incident_radiance_phase_integrals_adjoint(
                 wp.cw_mul(adj_reflected, albedo_over_pi),
             )
     wp.atomic_add(adj_scalars, MIE_PHASE_G, adj_g)
-    return PhaseIntegrals(
-        with_rayleigh_phase[0],
-        with_rayleigh_phase[1],
-        with_rayleigh_phase[2],
-        with_mie_phase[0],
-        with_mie_phase[1],
-        with_mie_phase[2],
-    )
+    return phase_integrals(with_rayleigh_phase, with_mie_phase)
+
+
+@wp.func
+def add_scattering_coefficient_adjoints(
+    spectral: wp.array(dtype=vec3r),
+    scalars: wp.array(dtype=real),
+    altitude: real,
+    adj_density: vec3r,
+    integrals: PhaseIntegrals,
+    adj_spectral: wp.array(dtype=vec3r),
+    adj_scalars: wp.array(dtype=real),
+) -> int:
+    """Adjoint of density = I_R (beta_R rho_R) + I_M (beta_M rho_M) with respect to beta and H
+    (I the two phase integrals, rows of `integrals`): d rho / d H = rho h / H^2 for
+    rho = exp(-h / H) (and rho = 0 below the ground)."""
+    rayleigh_rho = rayleigh_density(scalars, altitude)
+    mie_rho = mie_density(scalars, altitude)
+    rayleigh_beta = spectral[RAYLEIGH_SCATTERING]
+    mie_beta = spectral[MIE_SCATTERING]
+    adj_rayleigh_beta = wp.cw_mul(adj_density, integrals[0]) * rayleigh_rho
+    adj_mie_beta = wp.cw_mul(adj_density, integrals[1]) * mie_rho
+    wp.atomic_add(adj_spectral, RAYLEIGH_SCATTERING, adj_rayleigh_beta)
+    wp.atomic_add(adj_spectral, MIE_SCATTERING, adj_mie_beta)
+    rayleigh_height = scalars[RAYLEIGH_SCALE_HEIGHT]
+    mie_height = scalars[MIE_SCALE_HEIGHT]
+    wp.atomic_add(adj_scalars, RAYLEIGH_SCALE_HEIGHT, wp.dot(adj_rayleigh_beta, rayleigh_beta) * altitude / (rayleigh_height * rayleigh_height))
+    wp.atomic_add(adj_scalars, MIE_SCALE_HEIGHT, wp.dot(adj_mie_beta, mie_beta) * altitude / (mie_height * mie_height))
+    return 0
 
 
 @wp.kernel
@@ -293,12 +314,4 @@ def scattering_density_table_adjoint(
         adj_spectral, adj_scalars, adj_transmittance, adj_single_rayleigh, adj_single_mie, adj_multiple,
         adj_ground_irradiance, adj_phases,
     )
-    adj_rayleigh_beta = wp.cw_mul(adj, integrals[0]) * rayleigh_rho
-    adj_mie_beta = wp.cw_mul(adj, integrals[1]) * mie_rho
-    wp.atomic_add(adj_spectral, RAYLEIGH_SCATTERING, adj_rayleigh_beta)
-    wp.atomic_add(adj_spectral, MIE_SCATTERING, adj_mie_beta)
-    # d rho / d H = rho h / H^2 for rho = exp(-h / H) (and rho = 0 below the ground).
-    rayleigh_height = scalars[RAYLEIGH_SCALE_HEIGHT]
-    mie_height = scalars[MIE_SCALE_HEIGHT]
-    wp.atomic_add(adj_scalars, RAYLEIGH_SCALE_HEIGHT, wp.dot(adj_rayleigh_beta, rayleigh_beta) * altitude / (rayleigh_height * rayleigh_height))
-    wp.atomic_add(adj_scalars, MIE_SCALE_HEIGHT, wp.dot(adj_mie_beta, mie_beta) * altitude / (mie_height * mie_height))
+    add_scattering_coefficient_adjoints(spectral, scalars, altitude, adj, integrals, adj_spectral, adj_scalars)

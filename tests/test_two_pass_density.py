@@ -1,0 +1,116 @@
+"""The two-pass scattering density (kernels/scattering_density.py) against its float64 numpy
+reference and against Bruneton's one-pass density, to which it converges as the grids refine."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from atmos_warp import kernel_variants, reference
+from atmos_warp.errors import OptionError
+from atmos_warp.parameters import earth
+from atmos_warp.precompute import AtmospherePrecomputation
+
+
+@pytest.fixture(scope="module", params=["float32", "float64"])
+def order_two(request):
+    """A tiny precompute of order 2 with its incident radiance grid and density (sun frame)."""
+    run = AtmospherePrecomputation(earth(), "tiny", orders=2, precision=request.param, workers=1).run()
+    k = run.k
+    a = run.groups[0].arrays
+    directions = run.density_sun_frame_directions
+    s = run.sizes
+    incident = wp.zeros((s.scattering_r, s.scattering_mu_s, directions.shape[1]), dtype=k.precision.vec3r)
+    tables = [a["transmittance"], a["single_rayleigh"], a["single_mie"], a["single_rayleigh"], a["direct_irradiance"]]
+    wp.launch(
+        k.scattering_density.compute_incident_radiance_grid, dim=incident.shape,
+        inputs=[run.atmosphere, run.groups[0].spectral, run.scalars, *tables, directions, 2, incident, 0],
+    )
+    density = run.scattering_density(2, a["single_rayleigh"], a["direct_irradiance"])
+    return run, incident.numpy().astype(np.float64), density.astype(np.float64)
+
+
+k64 = kernel_variants.load("float64")
+
+
+@wp.kernel
+def texel_coordinates(atmosphere: k64.geometry.Atmosphere, out: wp.array4d(dtype=wp.vec4d)):
+    i_r, i_mu, i_nu, i_mu_s = wp.tid()
+    out[i_r, i_mu, i_nu, i_mu_s] = k64.geometry.scattering_texel_to_r_mu_mu_s_nu(
+        atmosphere, i_r, i_mu, i_nu, i_mu_s, out.shape[0], out.shape[1], out.shape[2], out.shape[3]
+    )
+
+
+def texel_r_mu_mu_s_nu(sizes) -> np.ndarray:
+    run = AtmospherePrecomputation(earth(), sizes, orders=1, precision="float64", workers=1)
+    out = wp.zeros(run.sizes.scattering_shape, dtype=wp.vec4d)
+    wp.launch(texel_coordinates, dim=out.shape, inputs=[run.atmosphere, out])
+    return out.numpy()
+
+
+def test_sun_frame_sphere_integrates_the_sphere():
+    for horizon in (None, 1.7):
+        directions, solid_angles = reference.sun_frame_sphere(64, horizon)
+        np.testing.assert_allclose(np.linalg.norm(directions, axis=-1), 1.0, rtol=1e-14)
+        np.testing.assert_allclose(solid_angles.sum(), 4 * np.pi, rtol=1e-3)
+
+
+def test_density_rows_split_theta_at_the_horizon_of_their_texel_radius():
+    parameters = earth()
+    x = texel_r_mu_mu_s_nu("tiny")
+    radii = reference.scattering_texel_radii(parameters, x.shape[0])
+    np.testing.assert_allclose(radii, x[:, 0, 0, 0, 0], rtol=1e-14)
+    directions, _ = reference.density_sphere_of_rows(parameters, x.shape[0], 6)
+    for row, r in enumerate(radii):
+        cos_horizon = np.cos(reference.horizon_zenith_angle(parameters, r))
+        cosines = directions[row, :, 2]
+        # no direction on the horizon, and some on either side of it
+        assert np.all(np.abs(cosines - cos_horizon) > 1e-3)
+        assert np.any(cosines < cos_horizon) and np.any(cosines > cos_horizon)
+
+
+def test_pass_two_equals_its_float64_numpy_reference(order_two):
+    """The Warp density from the incident radiance grid against reference.scattering_density_from_incident_radiance."""
+    run, incident, density = order_two
+    x = texel_r_mu_mu_s_nu("tiny")
+    r, mu, nu, mu_s = x[..., 0], x[..., 1], x[..., 3], x[..., 2]
+    directions, solid_angles = reference.density_sphere_of_rows(run.parameters, x.shape[0], run.sizes.density_sphere_samples)
+    # the incident grid and directions of each texel's (r, mu_s) row
+    i_r, i_mu, i_nu, i_mu_s = np.indices(x.shape[:4])
+    expected = reference.scattering_density_from_incident_radiance(
+        run.parameters, r, mu, mu_s, nu, incident[i_r, i_mu_s], directions[i_r], solid_angles[i_r]
+    )
+    # float32: the view's sun-frame coordinates cancel digits and the Mie lobe (g = 0.8) turns a
+    # cosine error into a 60x larger relative one (measured 7.5e-5 of the largest texel).
+    tolerance = 1e-12 if run.precision == "float64" else 3e-4
+    scale = np.abs(expected).max()
+    assert scale > 0.0
+    assert np.abs(density - expected).max() <= tolerance * scale
+
+
+def test_precompute_rejects_an_unknown_density_frame():
+    with pytest.raises(OptionError, match="density_frame 'moon' is unknown; valid values are sun, view"):
+        AtmospherePrecomputation(earth(), "tiny", density_frame="moon")
+
+
+def relative_errors(values: np.ndarray, converged: np.ndarray) -> np.ndarray:
+    significant = converged > 1e-3 * converged.max()
+    return np.abs(values[significant] / converged[significant] - 1.0)
+
+
+def test_both_frames_converge_to_the_same_density():
+    """Bruneton's one-pass density (view frame) and the two-pass one (sun frame, split at the
+    horizon) are quadratures of the same integral: refining both, they meet. Measured (tiny,
+    float64, order 2, against the sun frame at 256 x 512): at 16 x 32 directions the medians are
+    4.0e-2 (view) and 4.6e-2 (sun); at 64 x 128, 1.0e-3 and 1.3e-3."""
+    run = AtmospherePrecomputation(earth(), "tiny", orders=2, precision="float64", workers=1).run()
+    a = run.groups[0].arrays
+    densities = {}
+    for frame in ("view", "sun"):
+        run.density_frame = frame
+        for n_theta in (16, 64):
+            run.set_density_sphere(n_theta)
+            densities[frame, n_theta] = run.scattering_density(2, a["single_rayleigh"], a["direct_irradiance"])
+    coarse = np.median(relative_errors(densities["view", 16], densities["sun", 16]))
+    fine = np.median(relative_errors(densities["view", 64], densities["sun", 64]))
+    assert fine < 5e-3, f"median |view / sun - 1| at 64 x 128 directions: {fine:.2e}"
+    assert fine < coarse / 5, f"the frames do not converge together: {coarse:.2e} -> {fine:.2e}"
