@@ -7,8 +7,10 @@ wavelength, whose gradient is dropped):
   1. transmittance T;
   2. direct irradiance E_0 (kept apart: the final irradiance table holds sky light only);
   3. single scattering S_R, S_M; the combined table starts as S_R;
-  4. for n = 2..k: density J_n from L_{n-1} and E_{n-2}; indirect irradiance E_{n-1} from
-     L_{n-1}, added to the irradiance table; L_n from J_n, added (over P_R) to the combined table.
+  4. for n = 2..k: density J_n from L_{n-1} and E_{n-2} (by default in two passes on a grid in
+     the sun's frame, `kernels/scattering_density.py`; density_scheme="view" is Bruneton's one
+     pass); indirect irradiance E_{n-1} from L_{n-1}, added to the irradiance table; L_n from J_n,
+     added (over P_R) to the combined table.
 
 Each stage writes a new array (no array is written twice), so the tape can replay the adjoints
 of every launch; the gradient of anything computed from the tables with respect to every
@@ -56,9 +58,13 @@ SCALAR_ENTRY_OF_KEY = {
     "ozone_width_m": 4,
 }
 MAX_ORDERS = 50
-#: The frames of the scattering density's direction grid: the sun's (two passes, the default) and
-#: the view's (Bruneton's single pass, kernels/multiple_scattering.py).
-DENSITY_FRAMES = ("sun", "view")
+#: How the scattering density is computed: two passes on a grid in the sun's frame, the azimuth
+#: integral by cosine series (kernels/scattering_density_fourier.py) or by a direct sum
+#: (kernels/scattering_density.py); or Bruneton's single pass in each view's frame
+#: (kernels/multiple_scattering.py).
+DENSITY_SCHEMES = ("sun-fourier", "sun", "view")
+#: Azimuth samples of the phase functions' cosine coefficients, per theta sample of the sphere.
+PHASE_AZIMUTH_SAMPLES_PER_THETA = 8
 
 ProgressCallback = Callable[[str], None]
 
@@ -96,14 +102,13 @@ class AtmospherePrecomputation:
         progress: ProgressCallback | None = None,
         workers: int | None = None,
         hand_written_adjoints: bool = True,
-        density_frame: str = "sun",
+        density_scheme: str = "sun",
     ) -> None:
         if not isinstance(orders, (int, np.integer)) or not 1 <= orders <= MAX_ORDERS:
             raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
-        if density_frame not in DENSITY_FRAMES:
-            raise OptionError(f"density_frame {density_frame!r} is unknown; valid values are {', '.join(DENSITY_FRAMES)}")
-        # "sun": the two-pass density (kernels/scattering_density.py); "view": Bruneton's one pass.
-        self.density_frame = density_frame
+        if density_scheme not in DENSITY_SCHEMES:
+            raise OptionError(f"density_scheme {density_scheme!r} is unknown; valid values are {', '.join(DENSITY_SCHEMES)}")
+        self.density_scheme = density_scheme
         self.parameters = parameters
         self.sizes = table_sizes(sizes)
         self.orders = int(orders)
@@ -213,7 +218,7 @@ class AtmospherePrecomputation:
         self.irradiance_solid_angles = self._array(solid_angles.astype(self.numpy_real), k.precision.real, grad=False)
 
     def set_density_sphere(self, n_theta: int) -> None:
-        """The density's direction grid, n_theta x 2 n_theta (for both frames; see DENSITY_FRAMES)."""
+        """The density's direction grid, n_theta x 2 n_theta (for both frames; see DENSITY_SCHEMES)."""
         k = self.k
         real = k.precision.real
         # Density sphere: theta_l = (l + 0.5) pi / n, phi_m = (m + 0.5) pi / n, m < 2n.
@@ -227,6 +232,10 @@ class AtmospherePrecomputation:
         directions, solid_angles = density_sphere_of_rows(self.parameters, self.sizes.scattering_r, n_theta)
         self.density_sun_frame_directions = self._array(directions.astype(self.numpy_real), k.precision.vec3r, grad=False)
         self.density_sun_frame_solid_angles = self._array(solid_angles.astype(self.numpy_real), real, grad=False)
+        # w_l = d theta_l sin theta_l = d omega_l0 / d phi, for the cosine series (the azimuth is integrated exactly).
+        zenith_weights = solid_angles.reshape(solid_angles.shape[0], n_theta, 2 * n_theta)[:, :, 0] * n_theta / math.pi
+        self.density_zenith_weights = self._array(zenith_weights.astype(self.numpy_real), real, grad=False)
+        self.phase_coefficients = None
 
     # ------------------------------------------------------------------ stages
     def _timed(self, name: str, function: Callable[[], None]) -> None:
@@ -374,11 +383,36 @@ class AtmospherePrecomputation:
             outputs=1,
         )
 
+    def _compute_phase_coefficients(self) -> None:
+        """The phase functions' cosine coefficients in azimuth, per (r, mu) row and theta sample."""
+        s = self.sizes
+        n_theta = self.density_zenith_weights.shape[1]
+        self.phase_coefficients = self._zeros((s.scattering_r, s.scattering_mu, n_theta * n_theta), dtype=self.k.precision.vec2r)
+        self._launch_rows(
+            "phase cosine coefficients",
+            "scattering_density_fourier",
+            "compute_phase_cosine_coefficients",
+            self.phase_coefficients.shape,
+            [
+                self.atmosphere,
+                self.scalars,
+                self.density_sun_frame_directions,
+                n_theta,
+                PHASE_AZIMUTH_SAMPLES_PER_THETA * n_theta,
+                s.scattering_nu,
+                s.scattering_mu_s,
+                self.phase_coefficients,
+            ],
+            outputs=1,
+        )
+
     def scattering_density(self, order: int, previous_order: wp.array, ground_irradiance: wp.array, group: int = 0) -> np.ndarray:
         """J_order of one wavelength group from the given L_{order-1} and E_{order-2}, with the
         current frame and density sphere (`set_density_sphere`); for tests and the quadrature study."""
-        if self.density_frame == "view":
+        if self.density_scheme == "view":
             self._compute_view_phases()
+        if self.density_scheme == "sun-fourier":
+            self._compute_phase_coefficients()
         density = self._zeros(self.sizes.scattering_shape)
         self._launch_density("scattering density", self.groups[group], order, previous_order, ground_irradiance, density)
         return density.numpy()
@@ -390,8 +424,10 @@ class AtmospherePrecomputation:
         scattering_shape = s.scattering_shape
         n_groups = len(self.groups)
         self.view_phases = None
-        if self.orders >= 2 and self.density_frame == "view":
+        if self.orders >= 2 and self.density_scheme == "view":
             self._timed("view phase table", self._compute_view_phases)
+        if self.orders >= 2 and self.density_scheme == "sun-fourier":
+            self._timed("phase cosine coefficients", self._compute_phase_coefficients)
         for index, group in enumerate(self.groups):
             label = "" if n_groups == 1 else f"wavelengths {index + 1}/{n_groups}: "
             a = group.arrays
@@ -477,7 +513,7 @@ class AtmospherePrecomputation:
 
     def _launch_density(self, label: str, group: _ChannelGroup, order: int, previous_order, ground_irradiance, density) -> None:
         """J_order from L_{order-1} (`previous_order`; the single tables at order 2) and E_{order-2}."""
-        if self.density_frame == "view":
+        if self.density_scheme == "view":
             self._launch_density_in_view_frame(label, group, order, previous_order, ground_irradiance, density)
             return
         a = group.arrays
@@ -493,6 +529,29 @@ class AtmospherePrecomputation:
             [self.atmosphere, group.spectral, self.scalars, *tables, directions, order, incident],
             outputs=1,
         )
+        if self.density_scheme == "sun-fourier":
+            n_theta = self.density_zenith_weights.shape[1]
+            coefficients = self._zeros((s.scattering_r, s.scattering_mu_s, n_theta * n_theta))
+            self._launch_rows(
+                f"{label} (cosine coefficients)",
+                "scattering_density_fourier",
+                "compute_incident_radiance_cosine_coefficients",
+                coefficients.shape,
+                [incident, n_theta, coefficients],
+                outputs=1,
+            )
+            self._launch_rows(
+                label,
+                "scattering_density_fourier",
+                "compute_scattering_density_from_cosine_coefficients",
+                density.shape,
+                [
+                    self.atmosphere, group.spectral, self.scalars, coefficients, self.phase_coefficients,
+                    self.density_zenith_weights, n_theta, density,
+                ],
+                outputs=1,
+            )
+            return
         reads = [self.atmosphere, group.spectral, self.scalars, incident, directions, self.density_sun_frame_solid_angles]
         self._launch_rows_with_adjoint(
             label,

@@ -584,3 +584,43 @@ def scattering_density_from_incident_radiance(
     beta_rayleigh = params.array("rayleigh_scattering_per_m") * rayleigh_density(params, altitude)[..., None]
     beta_mie = params.array("mie_scattering_per_m") * mie_density(params, altitude)[..., None]
     return with_rayleigh_phase * beta_rayleigh + with_mie_phase * beta_mie
+
+
+def scattering_density_by_cosine_series(
+    params: AtmosphereParameters, r, mu, mu_s, nu, incident, directions, solid_angles, phase_samples: int
+) -> np.ndarray:
+    """J (..., C) with the azimuth integral in cosine series (kernels/scattering_density_fourier.py).
+
+    `incident` (..., 2 n^2, C) on the sun-frame `directions` (..., 2 n^2, 3) of one texel row,
+    direction l 2n + m; the phase functions' coefficients by the midpoint rule on `phase_samples`
+    azimuths. J = sum_l w_l (a_0 p_0 / 2 + sum_{k<n} a_k p_k cos(k phi_v)), w_l = d omega_l0 / d phi.
+    """
+    incident = np.asarray(incident, dtype=np.float64)
+    directions = np.asarray(directions, dtype=np.float64)
+    n_theta = int(round(math.sqrt(incident.shape[-2] / 2)))
+    r, mu, mu_s, nu = _as_float64(r, mu, mu_s, nu)
+    grid = incident.reshape(incident.shape[:-2] + (n_theta, 2 * n_theta, incident.shape[-1]))
+    phi = (np.arange(2 * n_theta) + 0.5) * math.pi / n_theta
+    k = np.arange(n_theta)
+    a = np.einsum("...lmc,km->...lkc", grid, np.cos(k[:, None] * phi[None, :])) / n_theta
+    zenith = directions.reshape(directions.shape[:-2] + (n_theta, 2 * n_theta, 3))[..., 0, :]  # (..., l, 3)
+    cos_l, sin_l = zenith[..., 2], np.hypot(zenith[..., 0], zenith[..., 1])
+    psi = (np.arange(phase_samples) + 0.5) * 2.0 * math.pi / phase_samples
+    sin_v = np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
+    cosine = (sin_v[..., None] * sin_l)[..., None] * np.cos(psi) + (mu[..., None] * cos_l)[..., None]  # (..., l, q)
+    harmonics = np.cos(k[:, None] * psi[None, :]) * (2.0 * math.pi / phase_samples)  # (k, q)
+    p_rayleigh = rayleigh_phase(cosine) @ harmonics.T  # (..., l, k)
+    p_mie = mie_phase(params.mie_phase_g, cosine) @ harmonics.T
+    view = view_in_sun_frame(mu, mu_s, nu)
+    sin_view = np.hypot(view[..., 0], view[..., 1])
+    phi_v = np.where(sin_view > 0.0, np.arccos(np.clip(view[..., 0] / np.where(sin_view > 0.0, sin_view, 1.0), -1.0, 1.0)), 0.0)
+    t = np.cos(k * phi_v[..., None])
+    t[..., 0] = 0.5
+    w = np.asarray(solid_angles, dtype=np.float64).reshape(a.shape[:-3] + (n_theta, 2 * n_theta))[..., 0] * n_theta / math.pi
+    weights = w[..., :, None] * t[..., None, :]  # (..., l, k)
+    with_rayleigh_phase = np.einsum("...lkc,...lk->...c", a, weights * p_rayleigh)
+    with_mie_phase = np.einsum("...lkc,...lk->...c", a, weights * p_mie)
+    altitude = r - params.bottom_radius_m
+    beta_rayleigh = params.array("rayleigh_scattering_per_m") * rayleigh_density(params, altitude)[..., None]
+    beta_mie = params.array("mie_scattering_per_m") * mie_density(params, altitude)[..., None]
+    return with_rayleigh_phase * beta_rayleigh + with_mie_phase * beta_mie

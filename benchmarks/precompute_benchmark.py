@@ -49,18 +49,20 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: s
 
     parameters = earth() if n_wavelengths == 3 else earth(SPECTRAL_WAVELENGTHS_NM[:n_wavelengths])
     # Compile (or load from the kernel cache) outside the timings.
-    AtmospherePrecomputation(parameters, "tiny", 2, density_frame=frame).run()
-    if backward:
-        AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True, density_frame=frame).run()
+    AtmospherePrecomputation(parameters, "tiny", 2, density_scheme=frame).run()
+    if backward:  # the adjoint kernels too
+        with AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True, density_scheme=frame).run() as warm_up:
+            radiance, _ = warm_up.sky_radiance(*(np.full(1, value) for value in (parameters.bottom_radius_m, 0.5, 0.5, 0.5)))
+            warm_up.gradients([(radiance, np.ones((1, parameters.n_wavelengths)))])
     start = time.perf_counter()
-    forward = AtmospherePrecomputation(parameters, size, orders, density_frame=frame).run()
+    forward = AtmospherePrecomputation(parameters, size, orders, density_scheme=frame).run()
     forward_s = time.perf_counter() - start
     result = {"forward_s": forward_s, "stages_s": stage_totals(forward.timings_s)}
     if backward:
         rng = np.random.default_rng(0)
         n = 1000
         start = time.perf_counter()
-        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True, density_frame=frame).run()
+        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True, density_scheme=frame).run()
         radiance, _ = differentiable.sky_radiance(
             np.full(n, parameters.bottom_radius_m), rng.uniform(-1, 1, n), rng.uniform(-0.2, 1, n), rng.uniform(-1, 1, n)
         )

@@ -20,7 +20,7 @@ vec3d = k.precision.vec3r
 @pytest.fixture(scope="module")
 def tiny_run():
     # A sun low enough, and albedo non-zero, for the ground and twilight branches to matter.
-    return AtmospherePrecomputation(earth(), "tiny", orders=3, precision="float64", workers=1, density_frame="view").run()
+    return AtmospherePrecomputation(earth(), "tiny", orders=3, precision="float64", workers=1, density_scheme="view").run()
 
 
 def differentiable_copy(array: wp.array) -> wp.array:

@@ -130,7 +130,7 @@ def constant_table(shape, value):
 def test_uniform_incoming_radiance_gives_density_beta_times_radiance(frame):
     """J = L (beta_R rho_R + beta_M rho_M) when L is the same from every direction and the ground is black."""
     parameters = earth().replace(ground_albedo=0.0, mie_phase_g=0.0)
-    p = AtmospherePrecomputation(parameters, "tiny", orders=2, precision="float64", density_frame=frame)
+    p = AtmospherePrecomputation(parameters, "tiny", orders=2, precision="float64", density_scheme=frame)
     shape = p.sizes.scattering_shape
     radiance = 0.7
     density = wp.zeros(shape, dtype=vec3d)

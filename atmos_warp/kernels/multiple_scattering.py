@@ -9,7 +9,9 @@ Order n >= 2 takes two steps (Bruneton's Algorithm 4.1):
      J_n = integral_sphere [L_{n-1}(omega_i) + T_ground (albedo / pi) E_{n-2}(normal . omega_s)]
            (beta_R rho_R P_R(omega . omega_i) + beta_M,sca rho_M P_M(omega . omega_i)) d omega_i,
 
-   by the midpoint rule on `directions` (Bruneton: 16 theta x 32 phi = 512).
+   by the midpoint rule on `directions` (Bruneton: 16 theta x 32 phi = 512). This is Bruneton's
+   one-pass density (`density_scheme="view"`); the default is the two-pass one of
+   `scattering_density.py`, whose grid lies in the sun's frame.
    In the local frame omega = (sqrt(1 - mu^2), 0, mu) and the sun is
    omega_s = ((nu - mu mu_s) / omega_x, sqrt(1 - omega_s,x^2 - mu_s^2), mu_s).
 
