@@ -58,13 +58,10 @@ SCALAR_ENTRY_OF_KEY = {
     "ozone_width_m": 4,
 }
 MAX_ORDERS = 50
-#: How the scattering density is computed: two passes on a grid in the sun's frame, the azimuth
-#: integral by cosine series (kernels/scattering_density_fourier.py) or by a direct sum
-#: (kernels/scattering_density.py); or Bruneton's single pass in each view's frame
+#: How the scattering density is computed: two passes on a grid in the sun's frame (the default,
+#: kernels/scattering_density.py) or Bruneton's single pass in each view's frame
 #: (kernels/multiple_scattering.py).
-DENSITY_SCHEMES = ("sun-fourier", "sun", "view")
-#: Azimuth samples of the phase functions' cosine coefficients, per theta sample of the sphere.
-PHASE_AZIMUTH_SAMPLES_PER_THETA = 8
+DENSITY_SCHEMES = ("sun", "view")
 
 ProgressCallback = Callable[[str], None]
 
@@ -232,10 +229,6 @@ class AtmospherePrecomputation:
         directions, solid_angles = density_sphere_of_rows(self.parameters, self.sizes.scattering_r, n_theta)
         self.density_sun_frame_directions = self._array(directions.astype(self.numpy_real), k.precision.vec3r, grad=False)
         self.density_sun_frame_solid_angles = self._array(solid_angles.astype(self.numpy_real), real, grad=False)
-        # w_l = d theta_l sin theta_l = d omega_l0 / d phi, for the cosine series (the azimuth is integrated exactly).
-        zenith_weights = solid_angles.reshape(solid_angles.shape[0], n_theta, 2 * n_theta)[:, :, 0] * n_theta / math.pi
-        self.density_zenith_weights = self._array(zenith_weights.astype(self.numpy_real), real, grad=False)
-        self.phase_coefficients = None
 
     # ------------------------------------------------------------------ stages
     def _timed(self, name: str, function: Callable[[], None]) -> None:
@@ -383,36 +376,11 @@ class AtmospherePrecomputation:
             outputs=1,
         )
 
-    def _compute_phase_coefficients(self) -> None:
-        """The phase functions' cosine coefficients in azimuth, per (r, mu) row and theta sample."""
-        s = self.sizes
-        n_theta = self.density_zenith_weights.shape[1]
-        self.phase_coefficients = self._zeros((s.scattering_r, s.scattering_mu, n_theta * n_theta), dtype=self.k.precision.vec2r)
-        self._launch_rows(
-            "phase cosine coefficients",
-            "scattering_density_fourier",
-            "compute_phase_cosine_coefficients",
-            self.phase_coefficients.shape,
-            [
-                self.atmosphere,
-                self.scalars,
-                self.density_sun_frame_directions,
-                n_theta,
-                PHASE_AZIMUTH_SAMPLES_PER_THETA * n_theta,
-                s.scattering_nu,
-                s.scattering_mu_s,
-                self.phase_coefficients,
-            ],
-            outputs=1,
-        )
-
     def scattering_density(self, order: int, previous_order: wp.array, ground_irradiance: wp.array, group: int = 0) -> np.ndarray:
         """J_order of one wavelength group from the given L_{order-1} and E_{order-2}, with the
         current frame and density sphere (`set_density_sphere`); for tests and the quadrature study."""
         if self.density_scheme == "view":
             self._compute_view_phases()
-        if self.density_scheme == "sun-fourier":
-            self._compute_phase_coefficients()
         density = self._zeros(self.sizes.scattering_shape)
         self._launch_density("scattering density", self.groups[group], order, previous_order, ground_irradiance, density)
         return density.numpy()
@@ -426,8 +394,6 @@ class AtmospherePrecomputation:
         self.view_phases = None
         if self.orders >= 2 and self.density_scheme == "view":
             self._timed("view phase table", self._compute_view_phases)
-        if self.orders >= 2 and self.density_scheme == "sun-fourier":
-            self._timed("phase cosine coefficients", self._compute_phase_coefficients)
         for index, group in enumerate(self.groups):
             label = "" if n_groups == 1 else f"wavelengths {index + 1}/{n_groups}: "
             a = group.arrays
@@ -529,29 +495,6 @@ class AtmospherePrecomputation:
             [self.atmosphere, group.spectral, self.scalars, *tables, directions, order, incident],
             outputs=1,
         )
-        if self.density_scheme == "sun-fourier":
-            n_theta = self.density_zenith_weights.shape[1]
-            coefficients = self._zeros((s.scattering_r, s.scattering_mu_s, n_theta * n_theta))
-            self._launch_rows(
-                f"{label} (cosine coefficients)",
-                "scattering_density_fourier",
-                "compute_incident_radiance_cosine_coefficients",
-                coefficients.shape,
-                [incident, n_theta, coefficients],
-                outputs=1,
-            )
-            self._launch_rows(
-                label,
-                "scattering_density_fourier",
-                "compute_scattering_density_from_cosine_coefficients",
-                density.shape,
-                [
-                    self.atmosphere, group.spectral, self.scalars, coefficients, self.phase_coefficients,
-                    self.density_zenith_weights, n_theta, density,
-                ],
-                outputs=1,
-            )
-            return
         reads = [self.atmosphere, group.spectral, self.scalars, incident, directions, self.density_sun_frame_solid_angles]
         self._launch_rows_with_adjoint(
             label,

@@ -94,7 +94,7 @@ def main() -> None:
     parser.add_argument("--size", default="small")
     parser.add_argument("--converged", type=int, default=256, help="theta samples of the converged grid")
     parser.add_argument("--grids", default="16,24,32,64")
-    parser.add_argument("--schemes", default="view,sun,sun-fourier")
+    parser.add_argument("--schemes", default="view,sun")
     parser.add_argument("--skip-density", action="store_true")
     parser.add_argument("--skip-radiance", action="store_true")
     args = parser.parse_args()

@@ -8,7 +8,7 @@ import warp as wp
 from atmos_warp import kernel_variants, reference
 from atmos_warp.errors import OptionError
 from atmos_warp.parameters import earth
-from atmos_warp.precompute import PHASE_AZIMUTH_SAMPLES_PER_THETA, AtmospherePrecomputation
+from atmos_warp.precompute import AtmospherePrecomputation
 
 
 @pytest.fixture(scope="module", params=["float32", "float64"])
@@ -67,13 +67,10 @@ def test_density_rows_split_theta_at_the_horizon_of_their_texel_radius():
         assert np.any(cosines < cos_horizon) and np.any(cosines > cos_horizon)
 
 
-@pytest.mark.parametrize("scheme", ["sun", "sun-fourier"])
-def test_pass_two_equals_its_float64_numpy_reference(order_two, scheme):
-    """The Warp density from the incident radiance grid against reference.scattering_density_from_incident_radiance
-    (direct sum) or reference.scattering_density_by_cosine_series (azimuth in cosine series)."""
+def test_pass_two_equals_its_float64_numpy_reference(order_two):
+    """The Warp density from the incident radiance grid against reference.scattering_density_from_incident_radiance."""
     run, incident = order_two
     a = run.groups[0].arrays
-    run.density_scheme = scheme
     density = run.scattering_density(2, a["single_rayleigh"], a["direct_irradiance"]).astype(np.float64)
     x = texel_r_mu_mu_s_nu("tiny")
     r, mu, nu, mu_s = x[..., 0], x[..., 1], x[..., 3], x[..., 2]
@@ -82,11 +79,7 @@ def test_pass_two_equals_its_float64_numpy_reference(order_two, scheme):
     # the incident grid and directions of each texel's (r, mu_s) row
     i_r, i_mu, i_nu, i_mu_s = np.indices(x.shape[:4])
     rows = (incident[i_r, i_mu_s], directions[i_r], solid_angles[i_r])
-    if scheme == "sun":
-        expected = reference.scattering_density_from_incident_radiance(run.parameters, r, mu, mu_s, nu, *rows)
-    else:
-        samples = PHASE_AZIMUTH_SAMPLES_PER_THETA * n_theta
-        expected = reference.scattering_density_by_cosine_series(run.parameters, r, mu, mu_s, nu, *rows, samples)
+    expected = reference.scattering_density_from_incident_radiance(run.parameters, r, mu, mu_s, nu, *rows)
     # float32: the view's sun-frame coordinates cancel digits and the Mie lobe (g = 0.8) turns a
     # cosine error into a 60x larger relative one (measured 7.5e-5 of the largest texel).
     tolerance = 1e-12 if run.precision == "float64" else 3e-4
@@ -96,7 +89,7 @@ def test_pass_two_equals_its_float64_numpy_reference(order_two, scheme):
 
 
 def test_precompute_rejects_an_unknown_density_scheme():
-    with pytest.raises(OptionError, match="density_scheme 'moon' is unknown; valid values are sun-fourier, sun, view"):
+    with pytest.raises(OptionError, match="density_scheme 'moon' is unknown; valid values are sun, view"):
         AtmospherePrecomputation(earth(), "tiny", density_scheme="moon")
 
 

@@ -4,4 +4,4 @@ Import through `atmos_warp.kernel_variants.load(precision)`, which gives this pa
 or its float64 twin.
 """
 
-from . import geometry, interpolation, irradiance, multiple_scattering, multiple_scattering_adjoint, phase, precision, profiles, scattering_density, scattering_density_adjoint, scattering_density_fourier, scattering_lookup, single_scattering, single_scattering_adjoint, sky, transmittance  # noqa: F401
+from . import geometry, interpolation, irradiance, multiple_scattering, multiple_scattering_adjoint, phase, precision, profiles, scattering_density, scattering_density_adjoint, scattering_lookup, single_scattering, single_scattering_adjoint, sky, transmittance  # noqa: F401
