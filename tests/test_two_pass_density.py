@@ -115,3 +115,23 @@ def test_both_frames_converge_to_the_same_density():
     fine = np.median(relative_errors(densities["view", 64], densities["sun", 64]))
     assert fine < 5e-3, f"median |view / sun - 1| at 64 x 128 directions: {fine:.2e}"
     assert fine < coarse / 5, f"the frames do not converge together: {coarse:.2e} -> {fine:.2e}"
+
+
+def test_skies_of_both_schemes_differ_by_their_quadrature_errors_only():
+    """Full 4-order float32 tables (small, 16 x 32 directions): the sky radiance on a ground grid
+    by the two schemes. Against a converged sky (docs/density_quadrature.md) they are 4.9e-3 and
+    6.9e-3 off in the median, 3.4e-2 and 4.0e-2 at most; from each other 2.9e-3 and 4.0e-2
+    (measured). A bug in either would show as more."""
+    parameters = earth()
+    view_zenith, sun_zenith, azimuth = np.meshgrid(
+        np.radians(np.linspace(0, 89, 12)), np.radians(np.linspace(0, 100, 12)), np.radians(np.linspace(0, 180, 7)), indexing="ij"
+    )
+    mu, mu_s = np.cos(view_zenith).ravel(), np.cos(sun_zenith).ravel()
+    nu = mu * mu_s + (np.sin(view_zenith) * np.sin(sun_zenith) * np.cos(azimuth)).ravel()
+    queries = (np.full(mu.shape, parameters.bottom_radius_m), mu, mu_s, nu)
+    skies = {}
+    for scheme in ("view", "sun"):
+        run = AtmospherePrecomputation(parameters, "small,density_sphere_samples=16", orders=4, density_scheme=scheme).run()
+        skies[scheme] = run.to_channels(run.sky_radiance(*queries)[0])
+    errors = relative_errors(skies["sun"], skies["view"])
+    assert np.median(errors) < 1e-2 and errors.max() < 6e-2, (np.median(errors), errors.max())

@@ -21,9 +21,12 @@ Here the same integral is taken by the midpoint rule on the same kind of grid in
 *sun*: z the zenith, omega_s = (sqrt(1 - mu_s^2), 0, mu_s), the directions
 
   omega_lm = (sin theta_l cos phi_m, sin theta_l sin phi_m, cos theta_l),
-  theta_l = (l + 1/2) pi / N, phi_m = (m + 1/2) pi / N, l < N, m < 2N, d omega_lm = (pi / N)^2 sin theta_l,
+  phi_m = (m + 1/2) pi / N (m < 2N), d omega_lm = d theta_l (pi / N) sin theta_l,
 
-fixed for every texel of a (r, mu_s) row. So the density is two passes:
+with theta_l the midpoints of N steps split at the horizon of the row's r (the incident radiance
+jumps there: sky above, ground below; a midpoint rule across a jump is first order only), fixed
+for every texel of a (r, mu_s) row (`atmos_warp.reference.density_sphere_of_rows`, one array
+per r row). So the density is two passes:
 
 1. `compute_incident_radiance_grid`: I[r, mu_s, lm] = L_in(r, mu_s; omega_lm), with
    nu_lm = sqrt(1 - mu_s^2) sin theta_l cos phi_m + mu_s cos theta_l, once per (r, mu_s) row
@@ -41,8 +44,9 @@ fixed for every texel of a (r, mu_s) row. So the density is two passes:
 Both are the midpoint rule of the same integral; they differ by their quadrature errors (the
 grids are rotated about the zenith with respect to each other by the sun's azimuth about the
 view), which docs/density_quadrature.md measures against a converged computation. The float64
-numpy reference of pass 2 is `atmos_warp.reference.scattering_density_from_incident_radiance`;
-its directions are `atmos_warp.reference.sun_frame_sphere`.
+numpy reference of pass 2 is `atmos_warp.reference.scattering_density_from_incident_radiance`.
+(Pass 2's azimuth sum is a circular convolution; done by cosine series it gave the same errors,
+the error being the zenith rule's: docs/density_quadrature.md.)
 
 Adjoints: pass 1 has no loop, so Warp's own adjoint of it is cheap and is used; pass 2 has the
 hand-written adjoint of `scattering_density_adjoint`.
