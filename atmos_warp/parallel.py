@@ -174,8 +174,12 @@ class RowSplitter:
         package_parent = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_parent, env.get("PYTHONPATH")]))
+        # Its own process group: a Ctrl-C (sent to the terminal's foreground group) reaches only the
+        # main process, which stops the worker; otherwise a worker still importing Warp, before it
+        # could ignore SIGINT, died with a traceback (seen once the first stage came sooner).
         self._process = subprocess.Popen(
-            [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
+            [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+            process_group=0,
         )
         self._connection = _PipeConnection(self._process.stdout, self._process.stdin)
         self._scratch: dict[tuple, wp.array] = {}
