@@ -512,26 +512,29 @@ def vertical_optical_length_tent(center, width, thickness):
 
 
 def sun_frame_sphere(n_theta: int, horizon_zenith_rad: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Directions (2 n^2, 3) and solid angles (2 n^2,) of the midpoint rule on the sphere.
+    """Directions (2 n^2, 3) and solid angles (2 n^2,) of a product rule on the sphere.
 
-    In the frame where the sun is (sqrt(1 - mu_s^2), 0, mu_s); phi_m = (m + 1/2) pi / n (m < 2n),
-    d omega = d theta (pi / n) sin theta_l; direction l * 2n + m. Without a horizon, Bruneton's
-    theta_l = (l + 1/2) pi / n. With one, the zenith angle of the horizon theta_h splits the theta
-    range: the sky [0, theta_h] and the ground [theta_h, pi] get midpoint rules of their own, with
-    n_sky = round(n theta_h / pi) and n - n_sky samples. The incident radiance jumps at the
-    horizon (the sky above, the ground and the air in front of it below), and a midpoint rule
-    across a jump is only first order; on each side it is second order.
+    In the frame where the sun is (sqrt(1 - mu_s^2), 0, mu_s); azimuths phi_m = (m + 1/2) pi / n
+    (m < 2n: the midpoint rule, spectrally accurate for a smooth periodic integrand); zeniths by
+    Gauss-Legendre in theta, d omega = w_l (pi / n) sin theta_l, direction l * 2n + m. With a
+    horizon, its zenith angle theta_h splits the theta range: the sky [0, theta_h] and the ground
+    [theta_h, pi] get rules of their own, with n_sky = round(n theta_h / pi) and n - n_sky nodes.
+    The incident radiance jumps at the horizon (the sky above, the ground and the air in front of
+    it below); across a jump any rule is first order, on each side Gauss-Legendre converges fast.
+    Measured (docs/density_quadrature.md): 10x closer to the converged density than Bruneton's
+    midpoints at 16 x 32.
     """
     if horizon_zenith_rad is None:
-        theta = (np.arange(n_theta) + 0.5) * math.pi / n_theta
-        d_theta = np.full(n_theta, math.pi / n_theta)
+        segments = [(0.0, math.pi, n_theta)]
     else:
         n_sky = min(max(int(round(n_theta * horizon_zenith_rad / math.pi)), 1), n_theta - 1)
-        n_ground = n_theta - n_sky
-        sky_step = horizon_zenith_rad / n_sky
-        ground_step = (math.pi - horizon_zenith_rad) / n_ground
-        theta = np.concatenate([(np.arange(n_sky) + 0.5) * sky_step, horizon_zenith_rad + (np.arange(n_ground) + 0.5) * ground_step])
-        d_theta = np.concatenate([np.full(n_sky, sky_step), np.full(n_ground, ground_step)])
+        segments = [(0.0, horizon_zenith_rad, n_sky), (horizon_zenith_rad, math.pi, n_theta - n_sky)]
+    theta, d_theta = [], []
+    for start, end, count in segments:
+        nodes, weights = np.polynomial.legendre.leggauss(count)
+        theta.append(start + (nodes + 1.0) * (end - start) / 2.0)
+        d_theta.append(weights * (end - start) / 2.0)
+    theta, d_theta = np.concatenate(theta), np.concatenate(d_theta)
     phi = (np.arange(2 * n_theta) + 0.5) * math.pi / n_theta
     tt, pp = np.meshgrid(theta, phi, indexing="ij")
     directions = np.stack([np.sin(tt) * np.cos(pp), np.sin(tt) * np.sin(pp), np.cos(tt)], axis=-1).reshape(-1, 3)

@@ -99,10 +99,10 @@ def relative_errors(values: np.ndarray, converged: np.ndarray) -> np.ndarray:
 
 
 def test_both_frames_converge_to_the_same_density():
-    """Bruneton's one-pass density (view frame) and the two-pass one (sun frame, split at the
-    horizon) are quadratures of the same integral: refining both, they meet. Measured (tiny,
-    float64, order 2, against the sun frame at 256 x 512): at 16 x 32 directions the medians are
-    4.0e-2 (view) and 4.6e-2 (sun); at 64 x 128, 1.0e-3 and 1.3e-3."""
+    """Bruneton's one-pass density (view frame, midpoints) and the two-pass one (sun frame,
+    Gauss-Legendre zeniths split at the horizon) are quadratures of the same integral: refining
+    both, they meet. Measured (tiny, float64, order 2): median |view / sun - 1| 3.6e-2 at
+    16 x 32 directions (mostly the view frame's error), 1.2e-3 at 64 x 128."""
     run = AtmospherePrecomputation(earth(), "tiny", orders=2, precision="float64", workers=1).run()
     a = run.groups[0].arrays
     densities = {}
@@ -117,11 +117,12 @@ def test_both_frames_converge_to_the_same_density():
     assert fine < coarse / 5, f"the frames do not converge together: {coarse:.2e} -> {fine:.2e}"
 
 
-def test_skies_of_both_schemes_differ_by_their_quadrature_errors_only():
-    """Full 4-order float32 tables (small, 16 x 32 directions): the sky radiance on a ground grid
-    by the two schemes. Against a converged sky (docs/density_quadrature.md) they are 4.9e-3 and
-    6.9e-3 off in the median, 3.4e-2 and 4.0e-2 at most; from each other 2.9e-3 and 4.0e-2
-    (measured). A bug in either would show as more."""
+def test_skies_of_both_schemes_approach_a_converged_sky():
+    """Full 4-order float32 tables (small): the sky radiance on a ground grid by Bruneton's scheme
+    and the two-pass one at 16 x 32 directions, against the two-pass one at 64 x 128.
+    Measured: the two-pass sky is within 5.6e-4 (median) and 4.9e-3 (max), Bruneton's within
+    4.9e-3 and 3.6e-2 (docs/density_quadrature.md has the same against 128 x 256). A bug in either
+    scheme, or a grid that stopped converging, would show as more."""
     parameters = earth()
     view_zenith, sun_zenith, azimuth = np.meshgrid(
         np.radians(np.linspace(0, 89, 12)), np.radians(np.linspace(0, 100, 12)), np.radians(np.linspace(0, 180, 7)), indexing="ij"
@@ -130,8 +131,10 @@ def test_skies_of_both_schemes_differ_by_their_quadrature_errors_only():
     nu = mu * mu_s + (np.sin(view_zenith) * np.sin(sun_zenith) * np.cos(azimuth)).ravel()
     queries = (np.full(mu.shape, parameters.bottom_radius_m), mu, mu_s, nu)
     skies = {}
-    for scheme in ("view", "sun"):
-        run = AtmospherePrecomputation(parameters, "small,density_sphere_samples=16", orders=4, density_scheme=scheme).run()
-        skies[scheme] = run.to_channels(run.sky_radiance(*queries)[0])
-    errors = relative_errors(skies["sun"], skies["view"])
-    assert np.median(errors) < 1e-2 and errors.max() < 6e-2, (np.median(errors), errors.max())
+    for scheme, n_theta in (("view", 16), ("sun", 16), ("sun", 64)):
+        run = AtmospherePrecomputation(parameters, f"small,density_sphere_samples={n_theta}", orders=4, density_scheme=scheme).run()
+        skies[scheme, n_theta] = run.to_channels(run.sky_radiance(*queries)[0])
+    two_pass = relative_errors(skies["sun", 16], skies["sun", 64])
+    bruneton = relative_errors(skies["view", 16], skies["sun", 64])
+    assert np.median(two_pass) < 1e-3 and two_pass.max() < 1e-2, (np.median(two_pass), two_pass.max())
+    assert np.median(bruneton) < 1e-2 and bruneton.max() < 6e-2, (np.median(bruneton), bruneton.max())

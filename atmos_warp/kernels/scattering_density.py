@@ -17,15 +17,14 @@ omega_i only, through omega_i's zenith cosine (the table's mu and the ground fla
 to the sun nu_i = omega_s . omega_i (the table's nu; the ground point's sun cosine
 (r mu_s + d nu_i) / R).
 
-Here the same integral is taken by the midpoint rule on the same kind of grid in the frame of the
-*sun*: z the zenith, omega_s = (sqrt(1 - mu_s^2), 0, mu_s), the directions
+Here the same integral is taken on a product grid in the frame of the *sun*: z the zenith, omega_s = (sqrt(1 - mu_s^2), 0, mu_s), the directions
 
   omega_lm = (sin theta_l cos phi_m, sin theta_l sin phi_m, cos theta_l),
   phi_m = (m + 1/2) pi / N (m < 2N), d omega_lm = d theta_l (pi / N) sin theta_l,
 
-with theta_l the midpoints of N steps split at the horizon of the row's r (the incident radiance
-jumps there: sky above, ground below; a midpoint rule across a jump is first order only), fixed
-for every texel of a (r, mu_s) row (`atmos_warp.reference.density_sphere_of_rows`, one array
+with theta_l, d theta_l the nodes and weights of Gauss-Legendre rules on either side of the
+horizon of the row's r (the incident radiance jumps there: sky above, ground below; any rule
+across a jump is first order only), fixed for every texel of a (r, mu_s) row (`atmos_warp.reference.density_sphere_of_rows`, one array
 per r row). So the density is two passes:
 
 1. `compute_incident_radiance_grid`: I[r, mu_s, lm] = L_in(r, mu_s; omega_lm), with
@@ -41,9 +40,9 @@ per r row). So the density is two passes:
 
    the geometry and the phase functions once per (texel, direction) and no table lookup.
 
-Both are the midpoint rule of the same integral; they differ by their quadrature errors (the
-grids are rotated about the zenith with respect to each other by the sun's azimuth about the
-view), which docs/density_quadrature.md measures against a converged computation. The float64
+Both are quadratures of the same integral; they differ by their quadrature errors (other zenith
+nodes, and grids rotated about the zenith with respect to each other by the sun's azimuth about
+the view), which docs/density_quadrature.md measures against a converged computation. The float64
 numpy reference of pass 2 is `atmos_warp.reference.scattering_density_from_incident_radiance`.
 (Pass 2's azimuth sum is a circular convolution; done by cosine series it gave the same errors,
 the error being the zenith rule's: docs/density_quadrature.md.)
