@@ -30,7 +30,9 @@ def cache_folder() -> Path:
 @lru_cache(maxsize=1)
 def kernel_source_hash() -> str:
     digest = hashlib.sha256()
-    for path in sorted((Path(__file__).parent / "kernels").glob("*.py")):
+    package = Path(__file__).parent
+    # precompute.py chooses the stages and reference.py defines the density's direction grid.
+    for path in [*sorted((package / "kernels").glob("*.py")), package / "precompute.py", package / "reference.py"]:
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
