@@ -128,7 +128,7 @@ def run_demo(
     from atmos_warp.image_io import auto_exposure, tonemap_to_srgb8, write_png
     from atmos_warp.image_reading import read_image
 
-    from atmos_warp.atomic_io import write_text_atomic
+    from atmos_warp.atomic_io import staged_folder, write_text_atomic
     from atmos_warp.cache import cached_tables
     from atmos_warp.parameters import earth
     from atmos_warp.precompute import print_progress
@@ -136,98 +136,101 @@ def run_demo(
     watch = Stopwatch(quiet)
     output = Path(output)
     check_demo_request(output, Path(photo), table_size, fit_size, quiet)
-    progress = None if quiet else print_progress
+    # Every file appears when all are written (atomic_io.staged_folder): a stopped or failed demo
+    # leaves no mask, no fit and no pictures behind.
+    with staged_folder(output) as folder:
+        progress = None if quiet else print_progress
 
-    with watch.stage("mask the sky and draw samples"):
-        image = read_image(photo)
-        height, width = image.rgb.shape[:2]
-        camera = Camera("equirect", width, height)
-        samples = photo_to_samples(image, camera, n_samples=n_samples, photo_name=str(photo))
-        save_mask_png(output / "mask.png", samples, image.rgb)
-        watch.say(
-            f"sun found at zenith {samples.sun_zenith_deg:.2f} deg, azimuth {samples.sun_azimuth_deg:.2f} deg; "
-            f"{int(samples.sky_mask.sum())} sky pixels; {len(samples.samples)} samples"
-        )
+        with watch.stage("mask the sky and draw samples"):
+            image = read_image(photo)
+            height, width = image.rgb.shape[:2]
+            camera = Camera("equirect", width, height)
+            samples = photo_to_samples(image, camera, n_samples=n_samples, photo_name=str(photo))
+            save_mask_png(folder / "mask.png", samples, image.rgb)
+            watch.say(
+                f"sun found at zenith {samples.sun_zenith_deg:.2f} deg, azimuth {samples.sun_azimuth_deg:.2f} deg; "
+                f"{int(samples.sky_mask.sum())} sky pixels; {len(samples.samples)} samples"
+            )
 
-    with watch.stage("fit the atmosphere"):
-        fitted = fit_atmosphere(
-            samples.samples,
-            earth(),
-            relative=True,
-            # A photo's white balance is unknown too: a gain per channel, beside the exposure.
-            white_balance=True,
-            sizes=fit_size,
-            progress=None if quiet else (lambda step, loss, seconds: watch.say(f"fit step {step}: loss {loss:.6g} ({seconds:.1f} s)")),
-        )
-        write_fit_outputs(output / "fitted.json", fitted, samples.samples, photo=(samples, image, camera))
-        watch.say(f"fit: loss {fitted.loss_initial:.4g} -> {fitted.loss_final:.4g} in {fitted.steps} steps; {fitted.message}")
+        with watch.stage("fit the atmosphere"):
+            fitted = fit_atmosphere(
+                samples.samples,
+                earth(),
+                relative=True,
+                # A photo's white balance is unknown too: a gain per channel, beside the exposure.
+                white_balance=True,
+                sizes=fit_size,
+                progress=None if quiet else (lambda step, loss, seconds: watch.say(f"fit step {step}: loss {loss:.6g} ({seconds:.1f} s)")),
+            )
+            write_fit_outputs(folder / "fitted.json", fitted, samples.samples, photo=(samples, image, camera))
+            watch.say(f"fit: loss {fitted.loss_initial:.4g} -> {fitted.loss_final:.4g} in {fitted.steps} steps; {fitted.message}")
 
-    with watch.stage("precompute full-size tables (fitted, single scattering, Earth defaults)"):
-        fitted_tables = cached_tables(fitted.parameters, table_size, 4, progress=progress)
-        single_tables = cached_tables(fitted.parameters, table_size, 1, progress=progress)
-        earth_tables = cached_tables(earth(), table_size, 4, progress=progress)
+        with watch.stage("precompute full-size tables (fitted, single scattering, Earth defaults)"):
+            fitted_tables = cached_tables(fitted.parameters, table_size, 4, progress=progress)
+            single_tables = cached_tables(fitted.parameters, table_size, 1, progress=progress)
+            earth_tables = cached_tables(earth(), table_size, 4, progress=progress)
 
-    sun_zenith = math.radians(samples.sun_zenith_deg)
-    sun_azimuth = math.radians(samples.sun_azimuth_deg)
-    pictures: dict[str, str] = {}
-    with watch.stage("render"):
-        # The fitted sky with the photo's camera, scaled by the fitted exposure: directly comparable.
-        # The fitted exposure of the photo: one scale, or a gain per channel (white balance).
-        exposure = np.atleast_1d(np.asarray(fitted.exposure_final[0], dtype=float)) if fitted.exposure_final else np.ones(1)
-        model = render_image(fitted_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
-        defaults = render_image(earth_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
-        photo_rgb = np.nan_to_num(image.rgb, nan=0.0, posinf=0.0, neginf=0.0)
-        display = auto_exposure(np.where(samples.sky_mask[..., None], photo_rgb, 0.0))
-        model_rgb = model.rgb * exposure
-        # The defaults get the same white balance, scaled to the fitted sky's mean brightness.
-        default_exposure = exposure * float(
-            np.sum(model.rgb[samples.sky_mask]) / max(np.sum(defaults.rgb[samples.sky_mask]), 1e-30)
-        )
-        residual, rms = residual_picture(photo_rgb, model_rgb, samples.sky_mask)
-        comparison = _stacked(
-            [
-                tonemap_to_srgb8(photo_rgb, display),
-                tonemap_to_srgb8(model_rgb, display),
-                residual,
-                tonemap_to_srgb8(defaults.rgb * default_exposure, display),
-            ]
-        )
-        write_png(output / "photo_vs_fitted.png", comparison)
-        pictures["photo_vs_fitted.png"] = (
-            "Top to bottom: the photo; the fitted sky, same camera, fitted exposure and white balance; relative difference of "
-            f"luminance on sky pixels (blue: model darker, red: brighter, full colour at 50%; rms {rms:.1%}); "
-            "the Earth defaults with the same camera (scaled to the same mean sky brightness)."
-        )
-        write_render(output / "fitted_sky.exr", model)
-        write_render(output / "earth_default_sky.exr", defaults)
-        pictures["fitted_sky.png"] = "The fitted atmosphere as an HDR panorama (EXR beside it), sea with sky reflection and sun glint."
+        sun_zenith = math.radians(samples.sun_zenith_deg)
+        sun_azimuth = math.radians(samples.sun_azimuth_deg)
+        pictures: dict[str, str] = {}
+        with watch.stage("render"):
+            # The fitted sky with the photo's camera, scaled by the fitted exposure: directly comparable.
+            # The fitted exposure of the photo: one scale, or a gain per channel (white balance).
+            exposure = np.atleast_1d(np.asarray(fitted.exposure_final[0], dtype=float)) if fitted.exposure_final else np.ones(1)
+            model = render_image(fitted_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
+            defaults = render_image(earth_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
+            photo_rgb = np.nan_to_num(image.rgb, nan=0.0, posinf=0.0, neginf=0.0)
+            display = auto_exposure(np.where(samples.sky_mask[..., None], photo_rgb, 0.0))
+            model_rgb = model.rgb * exposure
+            # The defaults get the same white balance, scaled to the fitted sky's mean brightness.
+            default_exposure = exposure * float(
+                np.sum(model.rgb[samples.sky_mask]) / max(np.sum(defaults.rgb[samples.sky_mask]), 1e-30)
+            )
+            residual, rms = residual_picture(photo_rgb, model_rgb, samples.sky_mask)
+            comparison = _stacked(
+                [
+                    tonemap_to_srgb8(photo_rgb, display),
+                    tonemap_to_srgb8(model_rgb, display),
+                    residual,
+                    tonemap_to_srgb8(defaults.rgb * default_exposure, display),
+                ]
+            )
+            write_png(folder / "photo_vs_fitted.png", comparison)
+            pictures["photo_vs_fitted.png"] = (
+                "Top to bottom: the photo; the fitted sky, same camera, fitted exposure and white balance; relative difference of "
+                f"luminance on sky pixels (blue: model darker, red: brighter, full colour at 50%; rms {rms:.1%}); "
+                "the Earth defaults with the same camera (scaled to the same mean sky brightness)."
+            )
+            write_render(folder / "fitted_sky.exr", model)
+            write_render(folder / "earth_default_sky.exr", defaults)
+            pictures["fitted_sky.png"] = "The fitted atmosphere as an HDR panorama (EXR beside it), sea with sky reflection and sun glint."
 
-        orbit_camera = Camera("pinhole", 960, 540, fov_deg=50.0, yaw_deg=0.0, pitch_deg=-90.0)
-        radius = fitted.parameters.bottom_radius_m
-        orbit = render_image(
-            fitted_tables,
-            orbit_camera,
-            sun_zenith_rad=math.radians(90.0),
-            sun_azimuth_rad=math.radians(90.0),
-            camera_position_m=np.array([0.0, 0.0, 3.0 * radius]),
-            ground="water",
-        )
-        write_render(output / "planet_from_orbit.exr", orbit)
-        pictures["planet_from_orbit.png"] = "The planet from 4 radii at the terminator, with the fitted atmosphere: the limb glows, the night side is dark."
+            orbit_camera = Camera("pinhole", 960, 540, fov_deg=50.0, yaw_deg=0.0, pitch_deg=-90.0)
+            radius = fitted.parameters.bottom_radius_m
+            orbit = render_image(
+                fitted_tables,
+                orbit_camera,
+                sun_zenith_rad=math.radians(90.0),
+                sun_azimuth_rad=math.radians(90.0),
+                camera_position_m=np.array([0.0, 0.0, 3.0 * radius]),
+                ground="water",
+            )
+            write_render(folder / "planet_from_orbit.exr", orbit)
+            pictures["planet_from_orbit.png"] = "The planet from 4 radii at the terminator, with the fitted atmosphere: the limb glows, the night side is dark."
 
-        sunset_camera = Camera("pinhole", 640, 360, fov_deg=90.0, yaw_deg=samples.sun_azimuth_deg, pitch_deg=8.0)
-        pair = render_single_vs_multiple(
-            single_tables, fitted_tables, sunset_camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water"
-        )
-        shared_exposure = auto_exposure(pair.multiple.rgb)
-        write_png(output / "single_vs_multiple.png", _side_by_side([tonemap_to_srgb8(pair.single.rgb, shared_exposure), tonemap_to_srgb8(pair.multiple.rgb, shared_exposure)]))
-        pictures["single_vs_multiple.png"] = "The sunset with single scattering only (left) and with 4 orders (right), same exposure."
-        pictures["mask.png"] = "The sky mask: masked pixels tinted by reason (below the horizon, non-sky, sun), samples as green dots."
-        pictures["fitted.convergence.png"] = "Fit convergence: loss per step."
-        pictures["fitted.residual.png"] = "Fit residuals."
+            sunset_camera = Camera("pinhole", 640, 360, fov_deg=90.0, yaw_deg=samples.sun_azimuth_deg, pitch_deg=8.0)
+            pair = render_single_vs_multiple(
+                single_tables, fitted_tables, sunset_camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water"
+            )
+            shared_exposure = auto_exposure(pair.multiple.rgb)
+            write_png(folder / "single_vs_multiple.png", _side_by_side([tonemap_to_srgb8(pair.single.rgb, shared_exposure), tonemap_to_srgb8(pair.multiple.rgb, shared_exposure)]))
+            pictures["single_vs_multiple.png"] = "The sunset with single scattering only (left) and with 4 orders (right), same exposure."
+            pictures["mask.png"] = "The sky mask: masked pixels tinted by reason (below the horizon, non-sky, sun), samples as green dots."
+            pictures["fitted.convergence.png"] = "Fit convergence: loss per step."
+            pictures["fitted.residual.png"] = "Fit residuals."
 
-    report = json.loads((output / "fitted.report.json").read_text())
-    write_text_atomic(output / "index.html", _index_html(report, pictures, watch.seconds, fitted_tables.timings_s))
+        report = json.loads((folder / "fitted.report.json").read_text())
+        write_text_atomic(folder / "index.html", _index_html(report, pictures, watch.seconds, fitted_tables.timings_s))
     watch.say(f"done: open {output / 'index.html'}")
     return output / "index.html"
 

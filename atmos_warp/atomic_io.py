@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -62,3 +63,32 @@ def atomic_output(path: str | os.PathLike, suffix: str | None = None):
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     with atomic_output(path) as temporary:
         temporary.write_text(text)
+
+
+@contextlib.contextmanager
+def staged_folder(folder: str | os.PathLike):
+    """Yield a hidden staging folder beside `folder`; on success its files become `folder`'s.
+
+    For a command that writes many files into one folder (the demo): none of them appears in
+    `folder` until all were written; on any exception (a stopping signal included) the staging
+    folder is removed and `folder` is left as it was (not created, if it was not there). A new
+    `folder` is the staging folder renamed; into an existing one each file moves by one rename,
+    replacing a file of the same name and keeping the others.
+    """
+    target = Path(folder).expanduser()
+    parent = ensure_writable_folder(target)
+    with stopping_signals_blocked():
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=parent))
+    try:
+        yield staging
+        raise_if_stopped()
+        with stopping_signals_blocked():
+            if not target.exists():
+                os.rename(staging, target)
+            else:
+                for item in sorted(staging.iterdir()):
+                    os.replace(item, target / item.name)
+                staging.rmdir()
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
