@@ -133,6 +133,8 @@ def command_fit(args: argparse.Namespace) -> None:
             raise OptionError(f"--prior {prior!r}: the bfgs engine knows {', '.join(PRIORS)} (files need --engine quantities)")
         if args.holdout_group is not None or args.holdout_fraction is not None:
             raise OptionError("--holdout-group and --holdout-fraction need --engine quantities")
+        if args.fit_heading_offset or args.fit_vignetting:
+            raise OptionError("--fit-heading-offset and --fit-vignetting need --engine quantities")
     relative = args.relative or bool(args.photo)
     if args.photo:
         if args.output is None:
@@ -210,12 +212,15 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
                 raise OptionError(f"--holdout-group {args.holdout_group!r}: give group numbers, N or N,M,...") from None
         fitted_samples, heldout = split_holdout(samples, groups, args.holdout_fraction)
     options = dict(relative=relative, white_balance=args.white_balance, prior=prior, coarse_sizes=args.coarse_size,
-                   reference_sizes=args.table_size or "bruneton", orders=args.orders)
+                   reference_sizes=args.table_size or "bruneton", orders=args.orders,
+                   heading_offset=args.fit_heading_offset, vignetting=args.fit_vignetting)
+    if args.fit_vignetting and not relative:
+        raise OptionError("--fit-vignetting needs relative colours (photos, or --relative): the exposure absorbs V(r)'s constant")
     if args.evaluate:
         print(json.dumps(evaluate_objective(fitted_samples, initial, free, **options), indent=2))
         return
     from fit.least_squares import fit_sky
-    from fit.report import outcome_summary_line, write_outcome_outputs
+    from fit.report import nuisance_summary_lines, outcome_summary_line, write_outcome_outputs
 
     def progress(message: str) -> None:
         if not args.quiet:
@@ -229,6 +234,8 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
           f"relative RMS {rms}; {outcome.message}", file=sys.stderr)
     print("  " + ", ".join(f"{name} {outcome.quantities[name]:.4g} +- {outcome.std_errors[name]:.2g}" for name in free), file=sys.stderr)
     print(f"  {outcome_summary_line(outcome)} (prior: {args.prior or 'earth'})", file=sys.stderr)
+    for line in nuisance_summary_lines(outcome):
+        print(f"  {line}", file=sys.stderr)
     if outcome.heldout is not None:
         held = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.heldout["rel_rms"].items())
         print(f"  held out ({outcome.heldout['n_samples']} samples): relative RMS {held}", file=sys.stderr)
@@ -342,6 +349,10 @@ def add_subcommands(commands) -> None:
     p.add_argument("--coarse-size", default="tiny", help="quantities: tables of the solver's higher orders between refreshes (default tiny)")
     p.add_argument("--holdout-group", help="fit without these groups (photos or scans: N or N,M,...) and report the error on them")
     p.add_argument("--holdout-fraction", type=float, help="fit without a random fraction of each group's samples and report the error on them")
+    p.add_argument("--fit-heading-offset", action="store_true",
+                   help="quantities: also fit a heading (azimuth) offset per group, +-15 deg, prior sd 5 deg (scanners' alignment)")
+    p.add_argument("--fit-vignetting", action="store_true",
+                   help="quantities: also fit a radial vignetting 1 + k2 r^2 + k4 r^4 per photo (r = 1 at the image corners)")
     p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
     p.add_argument("--max-steps", type=int, help="bfgs: optimizer steps at most (default 100); quantities: per solve (default 30)")
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")

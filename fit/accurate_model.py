@@ -27,6 +27,18 @@ the soft-L1 function: f(r) = r sqrt(2 / (1 + sqrt(1 + (r / delta)^2))) has f^2 =
 that least squares on f minimises the robust loss. Divided by the noise level sigma they are
 the data part of the least-squares vector; the prior's z-scores are the rest
 (fit/quantities.py).
+
+Instrument nuisances (fit/nuisances.py) follow the quantities in z. A heading offset delta_g
+moves every sample's azimuth of group g: single scattering sees it exactly (nu is a JAX
+function of delta), and the higher orders, smooth in azimuth, to first order about the anchor
+delta_a where their tables are looked up:
+
+    L_multiple(delta) = L_multiple(phi + delta_a) + (delta - delta_a) dL_multiple/dphi,
+
+dL/dphi by central differences (+-`AZIMUTH_STEP`) on the same tables (coarse ones in the solve,
+the reference ones at a refresh). `reference_evaluation` re-anchors at its point, so at a
+refresh point the model is again exact single scattering plus the reference's higher orders.
+Radial vignetting enters the log ratios as log V(r), before the closed-form exposure.
 """
 
 from __future__ import annotations
@@ -43,12 +55,17 @@ from atmos_warp.errors import OptionError
 from atmos_warp.parameters import AtmosphereParameters
 from atmos_warp.precompute import AtmospherePrecomputation
 
+from atmos_warp.lookups import sky_coordinates
+
 from .direct_single_scattering import DirectSingleScattering
 from .model import DEFAULT_ROBUST_SCALE, SkyModel, WarpSkyRadiance, prepare_observations
+from .nuisances import Nuisances
 from .quantities import QUANTITIES, NO_PRIOR, Prior, QuantityMap
 
 #: Forward-difference step in z for the coarse multiple-scattering Jacobian.
 _JACOBIAN_STEP = 1e-2
+#: Half step (radians) of the central differences of the higher orders in azimuth (the heading offsets).
+AZIMUTH_STEP = math.radians(1.0)
 
 
 def robust_residual(r, scale: float | None):
@@ -62,7 +79,7 @@ class AccurateSkyModel:
     """Samples, free quantities and options -> the least-squares vector F(z) of the fit (module text).
 
     z holds one solver coordinate per free quantity (`fit.quantities.Quantity.value_of`: the log of
-    positive quantities, else the value).
+    positive quantities, else the value), then the nuisance coordinates (`nuisances`, fit/nuisances.py).
     `F(z) = [sqrt(w) f(r) / sigma ; prior z-scores]`, so that Phi = |F|^2 / 2 is the negative
     log posterior. `sigma` (relative noise of a sample) is set by the solver.
     """
@@ -71,7 +88,7 @@ class AccurateSkyModel:
                  white_balance: bool = False, prior: Prior = NO_PRIOR, coarse_sizes="small",
                  jacobian_sizes="tiny", reference_sizes="bruneton", orders: int = 4,
                  robust_scale: float | None = DEFAULT_ROBUST_SCALE, model_wavelengths_nm=None, observations=None,
-                 precision: str = "float32") -> None:
+                 precision: str = "float32", heading_offset: bool = False, vignetting: bool = False) -> None:
         obs = observations or prepare_observations(samples)
         if np.any(obs.altitude_m + initial.bottom_radius_m >= initial.top_radius_m):
             raise OptionError("sample altitude_m reaches the top of the atmosphere; a fit needs observers inside it")
@@ -81,6 +98,11 @@ class AccurateSkyModel:
         self.observations = obs
         self.initial = self.sky.initial
         self.free = tuple(free)
+        self.nuisances = Nuisances(obs, heading_offset=heading_offset, vignetting=vignetting)
+        self.n_free = len(self.free)
+        self.size = self.n_free + self.nuisances.size
+        #: The names of all of z's coordinates: the quantities, then the nuisances.
+        self.coordinate_names = self.free + self.nuisances.names
         self.prior = prior
         self.quantities = QuantityMap(self.initial, self.free)
         self.coarse_sizes, self.jacobian_sizes, self.reference_sizes = coarse_sizes, jacobian_sizes, reference_sizes
@@ -90,26 +112,34 @@ class AccurateSkyModel:
         geometry = self.sky.geometry
         keys = self.quantities.touched_keys
         self.single = DirectSingleScattering(self.initial, geometry)
-        self.multiple = WarpSkyRadiance(self.initial, keys, geometry, coarse_sizes, orders, precision, lookup="multiple")
+        # The heading offsets' anchor: each sample's offset (radians) at which the tables are looked up.
+        self.heading_anchor = np.zeros(obs.n_samples)
+        self.geometry = geometry
+        view, sun = np.radians(obs.view_zenith_deg), np.radians(obs.sun_zenith_deg)
+        self._azimuth_rad = np.radians(obs.azimuth_deg)
+        self._cos_cos, self._sin_sin = np.cos(view) * np.cos(sun), np.sin(view) * np.sin(sun)
+        self.multiple = WarpSkyRadiance(self.initial, keys, self._lookup_geometry(), coarse_sizes, orders, precision, lookup="multiple")
         self.multiple_for_jacobian = WarpSkyRadiance(self.initial, keys, geometry, jacobian_sizes, orders, precision, lookup="multiple")
         self.correction = np.ones((obs.n_samples, self.initial.n_wavelengths))
         self.jacobian_correction = np.ones_like(self.correction)
         # The secant part of the correction (`set_secant`): log C moves along the last refresh step.
         self.correction_slope = np.zeros_like(self.correction)
-        self.correction_anchor = np.zeros(len(free))
-        self.correction_direction = np.zeros(len(free))
+        self.correction_anchor = np.zeros(self.size)
+        self.correction_direction = np.zeros(self.size)
         # First-order consistency (`set_gradient_shift`): Phi + shift . (z - z_k) has the reference model's gradient at z_k.
-        self.gradient_shift = np.zeros(len(free))
+        self.gradient_shift = np.zeros(self.size)
         self._used = jnp.asarray(obs.usable.reshape(-1))
         self._sqrt_weights = jnp.sqrt(jnp.asarray(obs.weights.reshape(-1)))
-        self.z0 = np.array([QUANTITIES[name].coordinate_of(self.quantities.initial[name]) for name in self.free])
+        self.z0 = np.concatenate([[QUANTITIES[name].coordinate_of(self.quantities.initial[name]) for name in self.free],
+                                  np.zeros(self.nuisances.size)])
         self._priors = [(index, name, prior.mean_and_sd(name)) for index, name in enumerate(self.free) if prior.mean_and_sd(name)]
         self.reference_seconds: list[float] = []
-        self._jit_single = jax.jit(lambda z: self.single.radiance(self.kernel_values(z)))
+        self._jit_single = jax.jit(self.single_radiance)
         self._jit_objective = jax.jit(self._objective)
         self._jit_value_and_grad = jax.jit(jax.value_and_grad(self._objective))
-        self._jit_push = jax.jit(lambda radiance, tangents: jax.vmap(
-            lambda tangent: jax.jvp(self.data_residuals_of_radiance, (radiance,), (tangent,))[1])(tangents))
+        self._jit_push = jax.jit(lambda radiance, tangents, z: jax.vmap(
+            lambda tangent: jax.jvp(lambda r: self.data_residuals_of_radiance(r, z), (radiance,), (tangent,))[1])(tangents))
+        self._jit_direct = jax.jit(lambda radiance, z: jax.jacfwd(lambda z_: self.data_residuals_of_radiance(radiance, z_))(z))
 
     # ------------------------------------------------------------------ z -> values
     def free_values(self, z) -> dict[str, jax.Array]:
@@ -128,34 +158,103 @@ class AccurateSkyModel:
     # ------------------------------------------------------------------ radiance and residuals
     def _correction_arguments(self):
         return tuple(jnp.asarray(x) for x in (self.correction, self.correction_slope, self.correction_anchor, self.correction_direction,
-                                              self.gradient_shift))
+                                              self.gradient_shift, self.heading_anchor))
 
     @staticmethod
     def _correction_at(z, correction):
         """C(z) = C_k exp(slope ((z - z_k) . direction)): the refreshed ratio, and its secant change along the last step."""
-        ratio, slope, anchor, direction, _ = correction
+        ratio, slope, anchor, direction = correction[:4]
         return ratio * jnp.exp(slope * jnp.dot(z - anchor, direction))
+
+    # ------------------------------------------------------------------ the heading offsets' geometry
+    def nu(self, z) -> jax.Array:
+        """cos(view-sun angle) of every sample at z's heading offsets (n,), as `sky_coordinates` at offset 0."""
+        phi = self._azimuth_rad + self.nuisances.azimuth_offset_rad(jnp.asarray(z)[self.n_free:])
+        return jnp.clip(self._cos_cos + self._sin_sin * jnp.cos(phi), -1.0, 1.0)
+
+    def _geometry_at_offsets(self, offsets) -> tuple[np.ndarray, ...]:
+        obs = self.observations
+        return sky_coordinates(self.initial, obs.altitude_m, np.radians(obs.view_zenith_deg), np.radians(obs.sun_zenith_deg),
+                               self._azimuth_rad + offsets)
+
+    def _lookup_geometry(self) -> tuple[np.ndarray, ...]:
+        """The coarse tables' lookup points: the samples at the anchor, and with heading offsets also at +-AZIMUTH_STEP."""
+        if not self.nuisances.heading_offset:
+            return self.geometry
+        shifted = [self._geometry_at_offsets(self.heading_anchor + step) for step in (AZIMUTH_STEP, -AZIMUTH_STEP)]
+        return tuple(np.concatenate(parts) for parts in zip(self.geometry, *shifted))
+
+    def anchor_headings(self, z) -> None:
+        """Look the tables up at z's heading offsets from now on (`geometry`; the cached coarse runs are forgotten)."""
+        if not self.nuisances.heading_offset:
+            return
+        self.heading_anchor = np.asarray(self.nuisances.azimuth_offset_rad(np.asarray(z, dtype=np.float64)[self.n_free:]), dtype=np.float64)
+        self.geometry = self._geometry_at_offsets(self.heading_anchor)
+        self.multiple.set_geometry(self._lookup_geometry())
+        self.multiple_for_jacobian.set_geometry(self.geometry)
+
+    def _split_multiple(self, looked_up):
+        """(higher orders at the anchor, their derivative in azimuth) from the coarse lookups (n or 3n rows)."""
+        n = self.observations.n_samples
+        if not self.nuisances.heading_offset:
+            return looked_up, None
+        return looked_up[:n], (looked_up[n:2 * n] - looked_up[2 * n:]) / (2.0 * AZIMUTH_STEP)
+
+    def _multiple_at(self, z, looked_up, heading_anchor):
+        """The coarse higher orders at z's heading offsets: first order about the anchor (module text)."""
+        multiple, slope = self._split_multiple(looked_up)
+        if slope is None:
+            return multiple
+        delta = self.nuisances.azimuth_offset_rad(jnp.asarray(z)[self.n_free:]) - heading_anchor
+        return multiple + delta[:, None] * slope
+
+    def coarse_multiple_numpy(self, values) -> np.ndarray:
+        """The coarse tables' higher orders at the anchor, (n, C) (numpy values of the touched keys)."""
+        return self._split_multiple(self.multiple.forward_numpy(*values))[0]
+
+    # ------------------------------------------------------------------ radiance and residuals
+    def single_radiance(self, z) -> jax.Array:
+        """Exact single scattering at z (its quantities and heading offsets), (n, C)."""
+        nu = self.nu(z) if self.nuisances.heading_offset else None
+        return self.single.radiance(self.kernel_values(z), nu)
 
     def radiance(self, z, correction=None) -> jax.Array:
         values = self.kernel_values(z)
-        single = self.single.radiance(values)
-        multiple = self.multiple.radiance(tuple(jnp.asarray(values[k], dtype=jnp.float64) for k in self.quantities.touched_keys))
+        looked_up = self.multiple.radiance(tuple(jnp.asarray(values[k], dtype=jnp.float64) for k in self.quantities.touched_keys))
         correction = self._correction_arguments() if correction is None else correction
-        return single + multiple * self._correction_at(jnp.asarray(z), correction)
+        multiple = self._multiple_at(z, looked_up, correction[5])
+        return self.single_radiance(z) + multiple * self._correction_at(jnp.asarray(z), correction)
 
-    def data_residuals_of_radiance(self, radiance) -> jax.Array:
-        """The robust, weighted log-ratio residuals (usable entries only, not divided by sigma)."""
-        r, _ = self.sky.residuals_of_radiance(radiance)
+    def _log_gain(self, z):
+        if z is None or not self.nuisances.vignetting:
+            return None
+        return self.nuisances.log_vignetting(jnp.asarray(z)[self.n_free:])
+
+    def data_residuals_of_radiance(self, radiance, z=None) -> jax.Array:
+        """The robust, weighted log-ratio residuals (usable entries only, not divided by sigma); z for the vignetting."""
+        r, _ = self.sky.residuals_of_radiance(radiance, self._log_gain(z))
         return (self._sqrt_weights * robust_residual(r.reshape(-1), self.sky.robust_scale))[self._used]
 
+    def residuals_and_exposure(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(log ratios after the exposure (n, c), the exposure per group, the model colours before it) at z."""
+        radiance = self.radiance(jnp.asarray(z))
+        residuals, log_scale = self.sky.residuals_of_radiance(radiance, self._log_gain(z))
+        colours = np.asarray(self.sky.colours_of_radiance(radiance))
+        if self.nuisances.vignetting:
+            colours = colours * np.exp(np.asarray(self._log_gain(z)))
+        return np.asarray(residuals), np.exp(np.asarray(log_scale)), colours
+
     def prior_residuals(self, z) -> jax.Array:
+        z = jnp.asarray(z)
+        nuisance = self.nuisances.prior_residuals(z[self.n_free:])
         if not self._priors:
-            return jnp.zeros((0,))
+            return nuisance
         values = self.free_values(z)
-        return jnp.stack([QUANTITIES[name].prior_residual(values[name], mean, sd) for _, name, (mean, sd) in self._priors])
+        quantities = jnp.stack([QUANTITIES[name].prior_residual(values[name], mean, sd) for _, name, (mean, sd) in self._priors])
+        return jnp.concatenate([quantities, nuisance])
 
     def _vector(self, z, correction, sigma) -> jax.Array:
-        return jnp.concatenate([self.data_residuals_of_radiance(self.radiance(z, correction)) / sigma, self.prior_residuals(z)])
+        return jnp.concatenate([self.data_residuals_of_radiance(self.radiance(z, correction), z) / sigma, self.prior_residuals(z)])
 
     def _objective(self, z, correction, sigma) -> jax.Array:
         F = self._vector(z, correction, sigma)
@@ -183,7 +282,7 @@ class AccurateSkyModel:
         values = self._values_tuple(z)
         base = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in values])
         columns = []
-        for i in range(z.size):
+        for i in range(self.n_free):
             step = np.zeros(z.size)
             step[i] = _JACOBIAN_STEP
             shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z + step)])
@@ -193,14 +292,23 @@ class AccurateSkyModel:
             # z + step is not a valid atmosphere (a parameter past its range): the backward difference.
             shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z - step)])
             columns.append(np.nan_to_num((base - shifted) / _JACOBIAN_STEP, nan=0.0, posinf=0.0, neginf=0.0))
+        columns += [np.zeros_like(base)] * self.nuisances.size
         correction = np.asarray(self._correction_at(z, self._correction_arguments()))
-        multiple = self.multiple.forward_numpy(*[np.asarray(v) for v in values])
+        looked_up = self.multiple.forward_numpy(*[np.asarray(v) for v in values])
+        multiple = np.asarray(self._multiple_at(z, looked_up, self.heading_anchor))
         d_multiple = np.stack(columns, axis=-1) * (correction * self.jacobian_correction)[..., None]
         d_multiple += (multiple * correction * self.correction_slope)[..., None] * self.correction_direction
+        slope = self._split_multiple(looked_up)[1]
+        for j, coordinate in enumerate(self.nuisances.coordinates):  # the higher orders' azimuth derivative, per group
+            if coordinate.kind == "heading_offset":
+                in_group = (self.observations.group_index == coordinate.position)[:, None]
+                d_multiple[..., self.n_free + j] += np.where(in_group, slope * correction, 0.0)
         d_single = np.asarray(jax.jacfwd(self._jit_single)(z))
-        radiance = np.asarray(self._jit_single(z)) + multiple * correction
+        radiance = jnp.asarray(np.asarray(self._jit_single(z)) + multiple * correction)
         d_radiance = jnp.asarray(np.moveaxis(d_single + d_multiple, -1, 0))  # (P, n, C)
-        d_data = np.asarray(self._jit_push(jnp.asarray(radiance), d_radiance)).T / self.sigma
+        d_data = np.asarray(self._jit_push(radiance, d_radiance, z)).T / self.sigma
+        if self.nuisances.vignetting:  # the residuals' own dependence on z (log V(r))
+            d_data = d_data + np.asarray(self._jit_direct(radiance, z)) / self.sigma
         d_prior = np.asarray(jax.jacfwd(self.prior_residuals)(z)).reshape(-1, z.size)
         return np.nan_to_num(np.concatenate([d_data, d_prior], axis=0), nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -208,7 +316,7 @@ class AccurateSkyModel:
     def refresh_jacobian_correction(self, z: np.ndarray) -> None:
         """Scale the Jacobian tables' higher orders to the coarse ones at z."""
         values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
-        coarse = self.multiple.forward_numpy(*values)
+        coarse = self.coarse_multiple_numpy(values)
         jacobian_tables = self.multiple_for_jacobian.forward_numpy(*values)
         self.jacobian_correction = _safe_ratio(coarse, jacobian_tables)
 
@@ -217,33 +325,44 @@ class AccurateSkyModel:
 
         With `gradient`, the tables are computed under the tape and the result also holds the
         reference model's objective and its exact gradient in z ("objective", "gradient": single
-        scattering and the prior by JAX, the tables' higher orders by one backward pass), at the
-        noise level `sigma` (default: the reference model's residual RMS there; "sigma").
+        scattering and the prior by JAX, the tables' higher orders by one backward pass, their
+        azimuth derivative for the heading offsets by central differences), at the noise level
+        `sigma` (default: the reference model's residual RMS there; "sigma"). The lookups are
+        re-anchored at z's heading offsets first (`anchor_headings`).
         """
         start = time.perf_counter()
         parameters = self.parameters(z)
+        self.anchor_headings(z)
         with AtmospherePrecomputation(parameters, self.reference_sizes, self.orders, requires_grad=gradient) as precomputation:
             precomputation.run()
-            geometry = self.sky.geometry
+            geometry = self.geometry
             multiple_arrays = precomputation.multiple_scattering_radiance(*geometry)
             out = {
                 "multiple": precomputation.to_channels(multiple_arrays),
                 "total": precomputation.to_channels(precomputation.sky_radiance(*geometry)[0]),
             }
+            slope = np.zeros_like(out["multiple"])
+            if self.nuisances.heading_offset:
+                plus, minus = (precomputation.to_channels(precomputation.multiple_scattering_radiance(
+                    *self._geometry_at_offsets(self.heading_anchor + step))) for step in (AZIMUTH_STEP, -AZIMUTH_STEP))
+                slope = (plus - minus) / (2.0 * AZIMUTH_STEP)
             if extra_geometry is not None:
                 out["extra_total"] = precomputation.to_channels(precomputation.sky_radiance(*extra_geometry)[0])
                 out["extra_multiple"] = precomputation.to_channels(precomputation.multiple_scattering_radiance(*extra_geometry))
             if gradient:
                 zj = jnp.asarray(z, dtype=jnp.float64)
                 multiple = jnp.asarray(out["multiple"])
-                data = np.asarray(self.data_residuals_of_radiance(self._jit_single(zj) + multiple))
+                data = np.asarray(self.data_residuals_of_radiance(self._jit_single(zj) + multiple, zj))
                 dof = max(data.size - len(self.free), 1)
                 mean_weight = float(self.observations.weights[self.observations.usable].mean())
                 out["sigma"] = sigma if sigma is not None else max(math.sqrt(float(data @ data) / dof / mean_weight), self.sigma_floor)
 
+                anchor = jnp.asarray(self.heading_anchor)
+
                 def objective(z_, multiple_):
-                    F = jnp.concatenate([self.data_residuals_of_radiance(self.single.radiance(self.kernel_values(z_)) + multiple_) / out["sigma"],
-                                         self.prior_residuals(z_)])
+                    delta = self.nuisances.azimuth_offset_rad(z_[self.n_free:]) - anchor
+                    radiance = self.single_radiance(z_) + multiple_ + delta[:, None] * slope
+                    F = jnp.concatenate([self.data_residuals_of_radiance(radiance, z_) / out["sigma"], self.prior_residuals(z_)])
                     return 0.5 * jnp.sum(F * F)
 
                 value, (direct, cotangent) = jax.value_and_grad(objective, argnums=(0, 1))(zj, multiple)
@@ -259,7 +378,7 @@ class AccurateSkyModel:
 
     def set_gradient_shift(self, z: np.ndarray, reference_gradient: np.ndarray) -> None:
         """Make the corrected objective's gradient at z the reference model's (first-order consistency)."""
-        self.gradient_shift = np.zeros(len(self.free))
+        self.gradient_shift = np.zeros(self.size)
         _, gradient = self.objective_and_gradient(z)
         self.gradient_shift = np.asarray(reference_gradient, dtype=np.float64) - gradient
 
@@ -267,13 +386,13 @@ class AccurateSkyModel:
         """C from the reference's higher orders at z; with `previous` = (z_prev, C_prev) of the last
         refresh, also its secant: log C changes along z - z_prev as it did from z_prev to z."""
         values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
-        coarse = self.multiple.forward_numpy(*values)
+        coarse = self.coarse_multiple_numpy(values)
         self.correction = _safe_ratio(reference["multiple"], coarse)
         self.refresh_jacobian_correction(z)  # (the coarse forward at z is cached)
         self.correction_slope = np.zeros_like(self.correction)
-        self.gradient_shift = np.zeros(len(self.free))
+        self.gradient_shift = np.zeros(self.size)
         self.correction_anchor = np.asarray(z, dtype=np.float64).copy()
-        self.correction_direction = np.zeros(len(self.free))
+        self.correction_direction = np.zeros(self.size)
         if previous is not None:
             step = self.correction_anchor - np.asarray(previous[0], dtype=np.float64)
             if float(step @ step) > 0:

@@ -159,6 +159,7 @@ class DirectSingleScattering:
         pad = (-self.n) % CHUNK if self.n > CHUNK else 0
         def padded(x):
             return np.concatenate([x, np.repeat(x[-1:], pad)]) if pad else x
+        self._pad = pad
         self._geometry = tuple(jnp.asarray(padded(x)) for x in (r, mu, mu_s, nu, ground))
         self._chunks = max(1, (self.n + pad) // CHUNK) if self.n > CHUNK else 1
         self._nu = jnp.asarray(nu)
@@ -169,22 +170,36 @@ class DirectSingleScattering:
             return jnp.asarray(values[key])
         return jnp.asarray(self.base.array(key) if key in PER_WAVELENGTH_KEYS else getattr(self.base, key))
 
-    def optics(self, profiles: Profiles) -> RayOptics:
-        """The per-ray-point geometry and optical lengths (module text), (n, intervals + 1) each."""
+    def _geometry_with(self, nu):
+        """The padded geometry, with the samples' nu replaced by `nu` (n,) (a JAX value) if given."""
+        if nu is None:
+            return self._geometry
+        nu = jnp.asarray(nu)
+        if self._pad:
+            nu = jnp.concatenate([nu, jnp.repeat(nu[-1:], self._pad)])
+        r, mu, mu_s, _, ground = self._geometry
+        return (r, mu, mu_s, nu, ground)
+
+    def optics(self, profiles: Profiles, nu=None) -> RayOptics:
+        """The per-ray-point geometry and optical lengths (module text), (n, intervals + 1) each.
+
+        `nu` (n,), optional, replaces the samples' cos(view-sun angle): the fit's heading offsets
+        move it, and the derivatives follow it exactly."""
         bottom, top, sun_radius, intervals, subdivisions, sun_intervals = self._settings
+        geometry = self._geometry_with(nu)
         if self._chunks == 1:
-            return _optics_of_chunk(self._geometry, profiles, bottom, top, sun_radius, intervals, subdivisions, sun_intervals)
-        chunked = tuple(x.reshape(self._chunks, CHUNK) for x in self._geometry)
+            return _optics_of_chunk(geometry, profiles, bottom, top, sun_radius, intervals, subdivisions, sun_intervals)
+        chunked = tuple(x.reshape(self._chunks, CHUNK) for x in geometry)
         result = jax.lax.map(
             lambda g: _optics_of_chunk(g, profiles, bottom, top, sun_radius, intervals, subdivisions, sun_intervals), chunked
         )
         return RayOptics(*(x.reshape(-1, x.shape[-1])[: self.n] for x in result))
 
-    def reduced(self, values) -> tuple[jax.Array, jax.Array]:
-        """Reduced single scattering (no phase functions) S_R, S_M, (n, C) each, W m^-2 nm^-1."""
+    def reduced(self, values, nu=None) -> tuple[jax.Array, jax.Array]:
+        """Reduced single scattering (no phase functions) S_R, S_M, (n, C) each, W m^-2 nm^-1 (`nu`: as `optics`)."""
         v = lambda key: self._value(values, key)  # noqa: E731
         optics = self.optics(Profiles(v("rayleigh_scale_height_m"), v("mie_scale_height_m"),
-                                      v("ozone_center_altitude_m"), v("ozone_width_m")))
+                                      v("ozone_center_altitude_m"), v("ozone_width_m")), nu)
         tau = (optics.rayleigh_length_m[..., None] * v("rayleigh_scattering_per_m")
                + optics.mie_length_m[..., None] * v("mie_extinction_per_m")
                + optics.ozone_length_m[..., None] * v("ozone_absorption_per_m"))
@@ -194,10 +209,10 @@ class DirectSingleScattering:
         mie = jnp.sum(weighted * optics.mie_density[..., None], axis=1) * solar * v("mie_scattering_per_m")
         return rayleigh, mie
 
-    def radiance(self, values) -> jax.Array:
-        """Single-scattered sky radiance S_R P_R(nu) + S_M P_M(g, nu), (n, C)."""
-        rayleigh, mie = self.reduced(values)
-        nu = self._nu[:, None]
+    def radiance(self, values, nu=None) -> jax.Array:
+        """Single-scattered sky radiance S_R P_R(nu) + S_M P_M(g, nu), (n, C) (`nu`: as `optics`)."""
+        rayleigh, mie = self.reduced(values, nu)
+        nu = (self._nu if nu is None else jnp.asarray(nu))[:, None]
         g = self._value(values, "mie_phase_g")
         rayleigh_phase = 3.0 / (16.0 * math.pi) * (1.0 + nu * nu)
         mie_phase = 3.0 / (8.0 * math.pi) * (1.0 - g * g) / (2.0 + g * g) * (1.0 + nu * nu) / (1.0 + g * g - 2.0 * g * nu) ** 1.5

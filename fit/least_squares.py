@@ -35,6 +35,11 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
 * **Multi-start**: when the first answer has a quantity outside its clear-sky range, the first
   solve is repeated from the `STARTS` atmospheres (clear, hazy, dusty); every optimum is listed,
   the lowest Phi goes on.
+* **Nuisances** (fit/nuisances.py: heading offsets per scan group, vignetting per photo) are
+  coordinates of z after the quantities, with their own bounds and weak priors; they are solved
+  in every stage and reported apart (`FitOutcome.nuisances`), never written to the parameters.
+  A refresh re-anchors the heading offsets' table lookups at its point (and back, when its step
+  is rejected).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ from atmos_warp.parameters import AtmosphereParameters
 
 from .accurate_model import AccurateSkyModel
 from .model import FitError, prepare_observations, relative_rms_per_channel
+from .nuisances import gains_report
 from .quantities import QUANTITIES, NO_PRIOR, Prior
 
 MAX_REFRESHES = 5
@@ -105,7 +111,7 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
     lower, upper, largest_step = _coordinate_limits(model)
     if box is not None:  # a trust region inside the bounds
         lower, upper = np.maximum(lower, box[0]), np.minimum(upper, box[1])
-    held = np.array([name in hold for name in model.free])
+    held = np.array([name in hold for name in model.coordinate_names])
     z = np.clip(np.asarray(z0, dtype=np.float64), lower, upper)
     phi, g = evaluate(z)
     if not (math.isfinite(phi) and np.all(np.isfinite(g))):
@@ -124,7 +130,7 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
         decrement = _decrement(H, g, free)
         if decrement < tolerance:
             converged = True
-            bound = [name for name, a, h in zip(model.free, active, held) if a and not h]
+            bound = [name for name, a, h in zip(model.coordinate_names, active, held) if a and not h]
             message = f"converged: the Newton decrement {decrement:.2g} < {tolerance:g}" + (f" (on a bound: {', '.join(bound)})" if bound else "")
             steps -= 1
             break
@@ -192,13 +198,16 @@ class FitOutcome:
     prior: dict[str, Any]
     settings: dict[str, Any]
     heldout: dict[str, Any] | None = None
+    #: What the instrument's nuisances absorbed (fit/nuisances.py `Nuisances.report`): heading offsets, vignetting.
+    nuisances: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: Per group: the closed-form exposure and white-balance gains (`fit.nuisances.gains_report`).
+    gains: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 def _rms(model: AccurateSkyModel, z) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
-    radiance = model.radiance(jnp.asarray(z))
-    residuals, log_scale = model.sky.residuals_of_radiance(radiance)
-    colours = np.asarray(model.sky.colours_of_radiance(radiance)) * np.exp(np.asarray(log_scale))[model.observations.group_index]
-    return relative_rms_per_channel(np.asarray(residuals), model.observations), colours, np.exp(np.asarray(log_scale))
+    residuals, exposure, colours = model.residuals_and_exposure(z)
+    colours = colours * exposure[model.observations.group_index]
+    return relative_rms_per_channel(residuals, model.observations), colours, exposure
 
 
 def _posterior(model: AccurateSkyModel, z) -> tuple[np.ndarray, np.ndarray]:
@@ -208,10 +217,12 @@ def _posterior(model: AccurateSkyModel, z) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _coordinate_limits(model: AccurateSkyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lower, upper, largest step) of the free quantities' solver coordinates."""
+    """(lower, upper, largest step) of the solver coordinates: the free quantities', then the nuisances'."""
     quantities = [QUANTITIES[name] for name in model.free]
-    return (np.array([q.coordinate_bounds[0] for q in quantities]), np.array([q.coordinate_bounds[1] for q in quantities]),
-            np.array([q.largest_step for q in quantities]))
+    lower, upper, step = model.nuisances.limits()
+    return (np.concatenate([[q.coordinate_bounds[0] for q in quantities], lower]),
+            np.concatenate([[q.coordinate_bounds[1] for q in quantities], upper]),
+            np.concatenate([[q.largest_step for q in quantities], step]))
 
 
 def _held_on_bounds(z, gradient, lower, upper) -> np.ndarray:
@@ -252,8 +263,10 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
             prior: Prior = NO_PRIOR, coarse_sizes="tiny", jacobian_sizes="tiny", intermediate_sizes="small",
             reference_sizes="bruneton", orders: int = 4,
             max_steps: int = 30, tolerance: float = DEFAULT_TOLERANCE, multi_start: bool = True,
-            heldout=None, progress: Progress | None = None) -> FitOutcome:
-    """Fit the free quantities to the samples (module text); `heldout` samples are predicted, never fitted."""
+            heldout=None, progress: Progress | None = None, heading_offset: bool = False, vignetting: bool = False) -> FitOutcome:
+    """Fit the free quantities to the samples (module text); `heldout` samples are predicted, never fitted.
+
+    `heading_offset`, `vignetting`: solve those nuisances too (fit/nuisances.py)."""
     wall = time.perf_counter()
     say = progress or (lambda message: None)
     observations = prepare_observations(samples)
@@ -263,7 +276,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                           f"free fewer quantities (--free) or give more samples")
     model = AccurateSkyModel(None, initial, free, relative=relative, white_balance=white_balance, prior=prior,
                              coarse_sizes=coarse_sizes, jacobian_sizes=jacobian_sizes, reference_sizes=reference_sizes,
-                             orders=orders, observations=observations)
+                             orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting)
     timings: dict[str, float] = {}
     stages: list[dict[str, Any]] = []
     history: list[float] = []
@@ -285,7 +298,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
             < table_sizes(reference_sizes).scattering_texels:
         from .model import WarpSkyRadiance
 
-        intermediate = WarpSkyRadiance(model.initial, model.quantities.touched_keys, model.sky.geometry, intermediate_sizes,
+        intermediate = WarpSkyRadiance(model.initial, model.quantities.touched_keys, model.geometry, intermediate_sizes,
                                        orders, lookup="multiple")
     follow(model.z0)
     rms_initial, colours_initial, _ = _rms(model, model.z0)
@@ -363,12 +376,15 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
             z, reference = last.z, candidate
         else:
             previous = None  # the secant of a rejected step says nothing about the answer's neighbourhood
+            model.anchor_headings(z)  # the lookups back at the refresh point that stays
     # The answer is a refresh point: the model there is exact single scattering + the reference's higher orders.
-    model.gradient_shift = np.zeros(len(model.free))
+    model.gradient_shift = np.zeros(model.size)
     agreement = model.agreement_with_reference_tables(z, reference)
     timings["refresh_stages_s"] = sum(stage.get("seconds", 0.0) for stage in stages[1:])
     covariance, sd_z = _posterior(model, z)
     rms_final, colours, exposure = _rms(model, z)
+    n_free = model.n_free
+    nuisances = model.nuisances.report(z[n_free:], covariance[n_free:, n_free:])
     outcome_quantities = {k: float(v) for k, v in model.free_values(jnp.asarray(z)).items()}
     std_errors, determined = _uncertainties(model, z, covariance)
     message = (f"converged: the Newton decrement of the {model.reference_sizes}-table model, {decrement:.2g}, is below {tolerance:g}"
@@ -389,8 +405,10 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         wall_s=time.perf_counter() - wall, timings_s={**timings, "reference_precompute_s": model.reference_seconds},
         prior=prior.describe(), settings={"coarse_sizes": str(coarse_sizes), "intermediate_sizes": str(intermediate_sizes), "jacobian_sizes": str(jacobian_sizes),
                                           "reference_sizes": str(reference_sizes), "orders": orders, "relative": relative,
-                                          "white_balance": white_balance, "tolerance": tolerance},
-        heldout=heldout_report,
+                                          "white_balance": white_balance, "tolerance": tolerance,
+                                          "heading_offset": heading_offset, "vignetting": vignetting},
+        heldout=heldout_report, nuisances=nuisances,
+        gains=gains_report(exposure, observations.group_ids, observations.channels, white_balance),
     )
 
 

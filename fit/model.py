@@ -528,6 +528,16 @@ class WarpSkyRadiance:
     def forward_numpy(self, *values) -> np.ndarray:
         return np.asarray(self.evaluate(values).radiance, dtype=np.float64)
 
+    def set_geometry(self, geometry) -> None:
+        """Look up at other points of the same count (the heading offsets' re-anchoring); forgets the cached runs."""
+        geometry = tuple(np.asarray(g, dtype=np.float64) for g in geometry)
+        if geometry[0].size != self.n_points:
+            raise ValueError(f"set_geometry: {geometry[0].size} points, expected {self.n_points}")
+        with self._lock:
+            self.geometry = geometry
+            self._forward_cache.clear()
+            self._backward_cache.clear()
+
     def vjp_numpy(self, evaluation: _Evaluation, cotangent: np.ndarray) -> tuple[np.ndarray, ...]:
         """d(sum cotangent * radiance)/d(values) for one forward run: one tape replay."""
         shapes = self._shapes()
@@ -633,6 +643,7 @@ class Observations:
     usable: np.ndarray
     group_ids: np.ndarray
     group_index: np.ndarray
+    image_radius: np.ndarray | None = None  # (n,): photo samples' radius in the image (fit/nuisances.py's vignetting)
 
     @property
     def n_samples(self) -> int:
@@ -713,6 +724,7 @@ def prepare_observations(samples) -> Observations:
         usable=usable,
         group_ids=group_ids,
         group_index=group_index.reshape(-1),
+        image_radius=None if getattr(samples, "image_radius", None) is None else np.asarray(samples.image_radius, dtype=np.float64),
     )
 
 
@@ -882,10 +894,15 @@ class SkyModel:
             denominator = jax.ops.segment_sum(self._weights.sum(axis=1), self._group_index, obs.n_groups)[:, None]
         return -numerator / jnp.maximum(denominator, 1e-300)
 
-    def residuals_of_radiance(self, radiance) -> tuple[jax.Array, jax.Array]:
-        """(log ratios after the exposure (n, c), log exposure per group) from the model radiance."""
+    def residuals_of_radiance(self, radiance, log_gain=None) -> tuple[jax.Array, jax.Array]:
+        """(log ratios after the exposure (n, c), log exposure per group) from the model radiance.
+
+        `log_gain` ((n, 1) or (n, c), optional) is the log of a known gain of each sample before
+        the exposure (the vignetting of fit/nuisances.py)."""
         colours = self.colours_of_radiance(radiance)
         log_ratio = jnp.log(jnp.maximum(colours, _SMALLEST_MODEL_VALUE)) - self._log_values
+        if log_gain is not None:
+            log_ratio = log_ratio + log_gain
         log_ratio = jnp.where(self._weights > 0, log_ratio, 0.0)
         log_scale = self.log_exposure(log_ratio)
         residuals = log_ratio + log_scale[self._group_index]

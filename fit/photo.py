@@ -613,6 +613,13 @@ def stratified_patch_choice(
 # The whole pipeline
 
 
+def normalised_image_radius(pixels: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Distance of pixel centres (col, row) from the image centre over half the diagonal: 0..1 (the vignetting's radius)."""
+    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    radius = np.hypot(pixels[:, 0] + 0.5 - 0.5 * width, pixels[:, 1] + 0.5 - 0.5 * height) / (0.5 * math.hypot(width, height))
+    return np.clip(radius, 0.0, 1.0)
+
+
 def _reason_summary(reasons: dict[str, int]) -> str:
     """'nonfinite 3, below_horizon 1000, ...': the non-zero reason counts, for messages."""
     return ", ".join(f"{name} {count}" for name, count in reasons.items() if count) or "none"
@@ -726,6 +733,7 @@ def photo_to_samples(
         values=patches.rgb[picks],
         channels=RGB_CHANNELS,
         group=np.full(len(picks), int(group)),
+        image_radius=normalised_image_radius(patches.pixel[picks], width, height),
     )
     return PhotoSamples(
         samples=samples,

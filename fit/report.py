@@ -450,7 +450,9 @@ def outcome_report(outcome, samples) -> dict[str, Any]:
 
     Per free quantity: the initial and fitted value, its unit, standard error, clear-sky range
     and whether it lies inside, and what determined it (data or prior, by the ratio of the
-    posterior to the prior standard deviation).
+    posterior to the prior standard deviation). Apart from them, what the instrument absorbed:
+    `nuisances` (heading offsets per scan group, vignetting per photo: fit/nuisances.py) and
+    `gains` (the exposure and white-balance gains per group).
     """
     from .quantities import QUANTITIES, quantities_of
 
@@ -483,6 +485,8 @@ def outcome_report(outcome, samples) -> dict[str, Any]:
         "starts": outcome.starts,
         "steps": outcome.steps,
         "exposure": outcome.exposure,
+        "gains": outcome.gains,
+        "nuisances": outcome.nuisances,
         "prior": outcome.prior,
         "settings": outcome.settings,
         "channels": list(samples.channels),
@@ -517,6 +521,19 @@ def write_outcome_outputs(output_json_path, outcome, samples, photo=None) -> dic
     for name, figure in figures.items():
         _save_figure(figure, paths[name])
     return paths
+
+
+def nuisance_summary_lines(outcome) -> list[str]:
+    """The CLI's lines on the instrument: heading offsets, vignetting fall-off, white-balance gains."""
+    from .nuisances import summary_lines
+
+    lines = summary_lines(outcome.nuisances)
+    for group, entry in outcome.gains.items():
+        for key, balance in entry.items():
+            if key.startswith("white_balance"):
+                gains = ", ".join(f"{channel} {gain:.3f}" for channel, gain in balance.items())
+                lines.append(f"{key.replace('_', ' ')} of group {group}: {gains} (exposure {entry['exposure']:.4g})")
+    return lines
 
 
 def outcome_summary_line(outcome) -> str:

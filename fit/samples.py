@@ -18,7 +18,10 @@ give each group its own free scale.
 
 The CSV form has one row per sample and the columns view_zenith_deg, azimuth_deg,
 sun_zenith_deg, altitude_m (optional, default 0), weight (optional, default 1), group
-(optional) and either L_<nm> columns or R, G, B. Columns that are none of these are ignored.
+(optional) and either L_<nm> columns or R, G, B; optionally `image_radius`, the sample's
+distance from the centre of its photo over half the image diagonal (0 at the centre, 1 at the
+corners; samples from photos have it, for the fit's radial vignetting). Columns that are none of
+these are ignored.
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ from atmos_warp.errors import InputFileError, OptionError
 GEOMETRY_COLUMNS = ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg", "altitude_m", "weight")
 #: Columns a samples CSV must have.
 REQUIRED_COLUMNS = ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg")
+#: The optional column of a photo's samples: distance from the image centre / half the diagonal (0..1).
+IMAGE_RADIUS_COLUMN = "image_radius"
 #: The channel names of a photograph's samples (linear sRGB).
 RGB_CHANNELS = ("R", "G", "B")
 #: Angle columns and their valid range in degrees.
@@ -99,6 +104,7 @@ class SkySamples:
     values: np.ndarray
     channels: tuple[str, ...]
     group: np.ndarray
+    image_radius: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         """Convert every field to a read-only array of the right type and validate it."""
@@ -131,9 +137,16 @@ class SkySamples:
         group = group.astype(np.int64)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "group", group)
+        if self.image_radius is not None:
+            radius = np.array(self.image_radius, dtype=np.float64).reshape(-1)
+            if radius.shape != (count,):
+                raise OptionError(f"sky sample field image_radius has shape {radius.shape}; expected ({count},)")
+            object.__setattr__(self, "image_radius", radius)
         self._validate()
         for name in (*GEOMETRY_COLUMNS, "values", "group"):
             getattr(self, name).setflags(write=False)
+        if self.image_radius is not None:
+            self.image_radius.setflags(write=False)
 
     def _validate(self) -> None:
         """Raise OptionError naming the first bad number: non-finite, zenith out of range, ..."""
@@ -156,6 +169,11 @@ class SkySamples:
         bad = np.flatnonzero(self.group < 0)
         if bad.size:
             raise OptionError(f"sky sample field group[{bad[0]}] is {self.group[bad[0]]}; groups must be >= 0")
+        if self.image_radius is not None:
+            bad = np.flatnonzero(~(np.isfinite(self.image_radius) & (self.image_radius >= 0.0) & (self.image_radius <= 1.0)))
+            if bad.size:
+                raise OptionError(f"sky sample field image_radius[{bad[0]}] is {self.image_radius[bad[0]]:g}, outside 0..1 "
+                                  f"(distance from the image centre over half its diagonal)")
 
     def __len__(self) -> int:
         """The number of samples."""
@@ -183,16 +201,7 @@ class SkySamples:
         selector = np.asarray(mask)
         if selector.dtype == bool and selector.shape != (len(self),):
             raise OptionError(f"sample mask has shape {selector.shape}; expected ({len(self)},)")
-        return SkySamples(
-            view_zenith_deg=self.view_zenith_deg[selector],
-            azimuth_deg=self.azimuth_deg[selector],
-            sun_zenith_deg=self.sun_zenith_deg[selector],
-            altitude_m=self.altitude_m[selector],
-            weight=self.weight[selector],
-            values=self.values[selector],
-            channels=self.channels,
-            group=self.group[selector],
-        )
+        return subset(self, selector)
 
     @staticmethod
     def concatenate(parts: Sequence["SkySamples"]) -> "SkySamples":
@@ -232,6 +241,8 @@ def concatenate(parts: Sequence[SkySamples]) -> SkySamples:
         values=np.concatenate([p.values for p in parts], axis=0),
         channels=channels,
         group=np.concatenate(groups),
+        image_radius=(np.concatenate([p.image_radius for p in parts])
+                      if all(p.image_radius is not None for p in parts) else None),
     )
 
 
@@ -242,6 +253,7 @@ def subset(samples: SkySamples, keep) -> SkySamples:
         view_zenith_deg=samples.view_zenith_deg[keep], azimuth_deg=samples.azimuth_deg[keep],
         sun_zenith_deg=samples.sun_zenith_deg[keep], altitude_m=samples.altitude_m[keep], weight=samples.weight[keep],
         values=samples.values[keep], channels=samples.channels, group=samples.group[keep],
+        image_radius=None if samples.image_radius is None else samples.image_radius[keep],
     )
 
 
@@ -345,7 +357,7 @@ def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
     if not rows:
         raise InputFileError(f"{path}: has a header but no sample rows")
     position = {name: index for index, name in enumerate(header)}
-    numeric_columns = [name for name in (*GEOMETRY_COLUMNS, *channels) if name in position]
+    numeric_columns = [name for name in (*GEOMETRY_COLUMNS, IMAGE_RADIUS_COLUMN, *channels) if name in position]
     columns: dict[str, list[float]] = {name: [] for name in numeric_columns}
     groups: list[int] = []
     for line, row in rows:
@@ -362,6 +374,8 @@ def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
                     )
             if name == "weight" and value < 0:
                 raise InputFileError(f"{path} line {line}, column weight: {text} is negative (weights must be >= 0)")
+            if name == IMAGE_RADIUS_COLUMN and not 0.0 <= value <= 1.0:
+                raise InputFileError(f"{path} line {line}, column {name}: {text} is outside 0..1 (the image centre to a corner)")
             columns[name].append(value)
         if "group" in position:
             text = row[position["group"]].strip()
@@ -381,12 +395,14 @@ def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
         values=np.stack([np.array(columns[name]) for name in channels], axis=1),
         channels=channels,
         group=np.array(groups, dtype=np.int64),
+        image_radius=np.array(columns[IMAGE_RADIUS_COLUMN]) if IMAGE_RADIUS_COLUMN in columns else None,
     )
 
 
 def write_samples_csv(path: str | os.PathLike, samples: SkySamples) -> None:
     """Write samples as CSV (atomically), with every number exact so that reading gives them back bit for bit."""
-    header = [*GEOMETRY_COLUMNS, "group", *samples.channels]
+    radius = samples.image_radius
+    header = [*GEOMETRY_COLUMNS, "group", *samples.channels, *([IMAGE_RADIUS_COLUMN] if radius is not None else [])]
     with atomic_output(path, suffix=".csv") as temporary:
         with open(temporary, "w", newline="", encoding="utf-8") as handle:
             writer = csv.writer(handle)
@@ -394,7 +410,8 @@ def write_samples_csv(path: str | os.PathLike, samples: SkySamples) -> None:
             for index in range(len(samples)):
                 geometry = [repr(float(getattr(samples, name)[index])) for name in GEOMETRY_COLUMNS]
                 values = [repr(float(value)) for value in samples.values[index]]
-                writer.writerow([*geometry, str(int(samples.group[index])), *values])
+                extra = [repr(float(radius[index]))] if radius is not None else []
+                writer.writerow([*geometry, str(int(samples.group[index])), *values, *extra])
 
 
 # ----------------------------------------------------------------------------------------------

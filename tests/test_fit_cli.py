@@ -78,3 +78,39 @@ def test_evaluate_gradients_per_unit_match_central_differences_of_the_objective_
         shifted = [QuantityMap(base, FREE).parameters({name: quantities[name] + sign * h}) for sign in (1, -1)]
         plus, minus = (evaluate_objective(samples, p, FREE, **options)["objective"] for p in shifted)
         assert result["gradient"][name] == pytest.approx((plus - minus) / (2 * h), rel=1e-3), name
+
+
+def test_fit_reports_a_heading_offset_per_scan_apart_from_the_atmosphere(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("ATMOS_WARP_CACHE", str(tmp_path / "cache"))
+    truth = QuantityMap(earth(), FREE).parameters({"aerosol_optical_depth_550nm": 0.15})
+    samples = samples_of(truth, n=60)
+    rotated = np.where(samples.group == 1, samples.azimuth_deg - 3.0, samples.azimuth_deg)  # scan 1 recorded 3 deg short
+    csv = tmp_path / "samples.csv"
+    write_samples_csv(csv, SkySamples(samples.view_zenith_deg, rotated, samples.sun_zenith_deg, samples.altitude_m, samples.weight,
+                                      samples.values, samples.channels, samples.group))
+    out = tmp_path / "fitted.json"
+    code = main(["fit", str(csv), "--engine", "quantities", "--free", "aerosol_optical_depth_550nm", "--table-size", "tiny",
+                 "--coarse-size", "tiny", "--fit-heading-offset", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "heading offset of group 0:" in err and "heading offset of group 1:" in err
+    report = json.loads((tmp_path / "fitted.report.json").read_text())
+    assert report["nuisances"]["heading_offset_deg"]["1"]["value"] == pytest.approx(3.0, abs=0.5)
+    assert report["settings"]["heading_offset"] is True
+    assert "heading" not in out.read_text()
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--fit-heading-offset"], "--fit-heading-offset and --fit-vignetting need --engine quantities"),
+    (["--engine", "quantities", "--relative", "--fit-vignetting"], "--fit-vignetting needs samples from photos"),
+    (["--engine", "quantities", "--fit-vignetting"], "--fit-vignetting needs relative colours"),
+])
+def test_nuisance_options_that_cannot_work_are_refused_in_one_line_and_nothing_is_written(tmp_path, capsys, options, message):
+    csv = tmp_path / "samples.csv"
+    write_samples_csv(csv, SkySamples(np.array([10.0, 40.0]), np.array([0.0, 90.0]), np.array([30.0, 30.0]), np.zeros(2), np.ones(2),
+                                      np.full((2, 3), 0.05), ("L_680", "L_550", "L_440"), np.zeros(2, int)))
+    out = tmp_path / "fitted.json"
+    assert main(["fit", str(csv), *options, "--free", "mie_phase_g", "--table-size", "tiny", "--coarse-size", "tiny", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["samples.csv"]

@@ -1,0 +1,131 @@
+"""Instrument nuisances of the quantities engine (fit/nuisances.py): heading offsets per scan, vignetting per photo.
+
+Synthetic skies of the fit's own model on tiny tables (exact single scattering + tiny higher
+orders), so that a fit can recover what made them: a scan whose azimuths were rotated, a photo
+darkened towards its corners.
+"""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from atmos_warp.cameras import Camera
+from atmos_warp.errors import OptionError
+from atmos_warp.parameters import earth
+from fit.accurate_model import AccurateSkyModel
+from fit.least_squares import fit_sky
+from fit.photo import normalised_image_radius, zenith_azimuth_deg_of_directions
+from fit.quantities import EARTH_PRIOR, QUANTITIES
+from fit.samples import SkySamples, read_samples_csv, write_samples_csv
+
+TINY = dict(coarse_sizes="tiny", jacobian_sizes="tiny", intermediate_sizes="tiny", reference_sizes="tiny")
+
+
+def spectral(values, view, azimuth, sun, group, wavelengths, radius=None):
+    n = view.size
+    return SkySamples(view, azimuth, sun, np.zeros(n), np.ones(n), values, tuple(f"L_{w:g}" for w in wavelengths), group,
+                      image_radius=radius)
+
+
+def scan_directions(n=80, seed=11):
+    """Two scans (sun zenith 40 and 65 deg), directions all round the sky (both sides of the sun)."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(5, 85, n), rng.uniform(-180, 180, n), np.repeat([40.0, 65.0], n // 2), np.repeat([0, 1], n // 2)
+
+
+def test_the_gradient_and_jacobian_of_the_nuisance_coordinates_match_central_differences_in_float64():
+    """Heading offsets away from the tables' anchor (the first-order higher orders) and vignetting of two groups."""
+    base = earth()
+    view, azimuth, sun, group = scan_directions(24)
+    rng = np.random.default_rng(2)
+    samples = spectral(np.exp(rng.normal(0, 0.05, (24, 3))) * 0.05, view, azimuth, sun, group, base.wavelengths_nm,
+                       radius=rng.uniform(0, 1, 24))
+    model = AccurateSkyModel(samples, base, ("aerosol_optical_depth_550nm", "mie_phase_g"), prior=EARTH_PRIOR, coarse_sizes="tiny",
+                             orders=2, precision="float64", relative=True, heading_offset=True, vignetting=True)
+    assert model.coordinate_names[2:] == ("heading_offset[group 0]", "heading_offset[group 1]", "vignetting_k2[group 0]",
+                                          "vignetting_k4[group 0]", "vignetting_k2[group 1]", "vignetting_k4[group 1]")
+    z = jnp.asarray(model.z0).at[2:].set([math.radians(2.0), math.radians(-3.0), -0.2, 0.05, 0.1, -0.1])
+    _, gradient = model.objective_and_gradient(z)
+    J = model.jacobian(z)
+    h = 1e-5
+    for i in range(z.size):
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-6, abs=1e-8), model.coordinate_names[i]
+    for i in range(2, z.size):  # the nuisances' Jacobian columns are exact (the quantities' are forward differences)
+        numeric = (np.asarray(model.vector(z.at[i].add(h))) - np.asarray(model.vector(z.at[i].add(-h)))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], numeric, rtol=0, atol=1e-6 * np.abs(numeric).max(), err_msg=model.coordinate_names[i])
+
+
+def test_a_scan_rotated_by_4_degrees_is_fitted_back_with_its_heading_offset():
+    base = earth()
+    free = ("aerosol_optical_depth_550nm", "mie_phase_g", "ground_albedo")
+    truth = {"aerosol_optical_depth_550nm": 0.25, "mie_phase_g": 0.72, "ground_albedo": 0.2}
+    view, azimuth, sun, group = scan_directions()
+    generator = AccurateSkyModel(spectral(np.ones((view.size, 3)), view, azimuth, sun, group, base.wavelengths_nm), base, free,
+                                 coarse_sizes="tiny")
+    observed = np.asarray(generator.radiance(jnp.asarray([QUANTITIES[name].coordinate_of(truth[name]) for name in free])))
+    # Scan 1's azimuths are recorded 4 deg short: its true azimuth is the recorded one + 4 deg.
+    recorded = np.where(group == 1, azimuth - 4.0, azimuth)
+    samples = spectral(observed, view, recorded, sun, group, base.wavelengths_nm)
+    with_offset = fit_sky(samples, base, free, heading_offset=True, **TINY)
+    assert with_offset.converged, with_offset.message
+    offsets = with_offset.nuisances["heading_offset_deg"]
+    assert offsets["1"]["value"] == pytest.approx(4.0, abs=0.5)
+    assert offsets["0"]["value"] == pytest.approx(0.0, abs=0.5)
+    assert 0 < offsets["1"]["std_error"] < 5.0
+    assert "heading" not in str(with_offset.parameters.to_dict())  # a nuisance, never an atmosphere parameter
+    without = fit_sky(samples, base, free, **TINY)
+
+    def error(outcome):
+        return sum(abs(outcome.quantities[name] / truth[name] - 1.0) for name in free)
+
+    assert error(with_offset) < 0.5 * error(without)
+    assert max(with_offset.rel_rms_final.values()) < max(without.rel_rms_final.values())
+
+
+def photo_like_samples(n=150):
+    """Samples of a pinhole photo (90 deg across, looking 30 deg up, the sun 60 deg to its right): pixels -> directions."""
+    camera = Camera("pinhole", 300, 200, fov_deg=90.0, yaw_deg=0.0, pitch_deg=30.0)
+    rng = np.random.default_rng(4)
+    pixels = np.stack([rng.integers(0, 300, n), rng.integers(0, 200, n)], axis=1)
+    directions, valid = camera.pixel_to_direction(pixels[:, 0] + 0.5, pixels[:, 1] + 0.5)
+    assert valid.all()
+    zenith, compass = zenith_azimuth_deg_of_directions(directions)
+    sun_azimuth, sun_zenith = 60.0, 55.0
+    return zenith, (compass - sun_azimuth + 180.0) % 360.0 - 180.0, np.full(n, sun_zenith), normalised_image_radius(pixels, 300, 200)
+
+
+def test_a_photo_with_a_known_vignetting_falloff_is_fitted_back_with_it(tmp_path):
+    base = earth()
+    free = ("aerosol_optical_depth_550nm", "mie_phase_g")
+    view, azimuth, sun, radius = photo_like_samples()
+    n = view.size
+    rgb = SkySamples(view, azimuth, sun, np.zeros(n), np.ones(n), np.ones((n, 3)), ("R", "G", "B"), np.zeros(n, int), image_radius=radius)
+    generator = AccurateSkyModel(rgb, base, free, coarse_sizes="tiny", relative=True)
+    z_truth = jnp.asarray([QUANTITIES["aerosol_optical_depth_550nm"].coordinate_of(0.2), QUANTITIES["mie_phase_g"].coordinate_of(0.75)])
+    colours = np.asarray(generator.sky.colours_of_radiance(generator.radiance(z_truth)))
+    k2, k4 = -0.3, -0.1  # 40 % darker in the corners
+    observed = 0.01 * colours * (1.0 + k2 * radius**2 + k4 * radius**4)[:, None]
+    path = tmp_path / "photo.csv"  # the image_radius column goes through the CSV
+    write_samples_csv(path, SkySamples(view, azimuth, sun, np.zeros(n), np.ones(n), observed, ("R", "G", "B"), np.zeros(n, int),
+                                       image_radius=radius))
+    samples = read_samples_csv(path)
+    np.testing.assert_array_equal(samples.image_radius, radius)
+    outcome = fit_sky(samples, base, free, relative=True, vignetting=True, **TINY)
+    assert outcome.converged, outcome.message
+    entry = outcome.nuisances["vignetting"]["per_group"]["0"]
+    assert entry["falloff_at_corners_percent"] == pytest.approx(40.0, abs=2.0)
+    assert 0 < entry["falloff_std_error_percent"] < 10.0
+    assert outcome.quantities["mie_phase_g"] == pytest.approx(0.75, abs=0.01)
+    assert outcome.gains["0"]["exposure"] == pytest.approx(0.01, rel=0.05)
+    assert max(outcome.rel_rms_final.values()) < 1e-2
+
+
+def test_vignetting_needs_the_samples_image_radius():
+    base = earth()
+    view, azimuth, sun, group = scan_directions(10)
+    samples = spectral(np.full((10, 3), 0.05), view, azimuth, sun, group, base.wavelengths_nm)
+    with pytest.raises(OptionError, match="--fit-vignetting needs samples from photos"):
+        AccurateSkyModel(samples, base, ("mie_phase_g",), coarse_sizes="tiny", relative=True, vignetting=True)
