@@ -408,7 +408,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                                           "white_balance": white_balance, "tolerance": tolerance,
                                           "heading_offset": heading_offset, "vignetting": vignetting},
         heldout=heldout_report, nuisances=nuisances,
-        gains=gains_report(exposure, observations.group_ids, observations.channels, white_balance),
+        gains=gains_report(exposure, observations.group_ids, observations.channels, relative, white_balance),
     )
 
 

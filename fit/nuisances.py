@@ -159,12 +159,14 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     return lines
 
 
-def gains_report(exposure: np.ndarray, group_ids, channels, white_balance: bool) -> dict[str, Any]:
-    """What the closed-form exposure and white balance absorbed, per group.
+def gains_report(exposure: np.ndarray, group_ids, channels, relative: bool, white_balance: bool) -> dict[str, Any]:
+    """What the closed-form exposure and white balance absorbed, per group ({} for absolute radiance: none solved).
 
     `exposure` is the (G, 1) or (G, c) scale that multiplies the model's colours. With a white
     balance the exposure is stated as the green (or middle) channel's gain and the others relative to it.
     """
+    if not relative:
+        return {}
     exposure = np.asarray(exposure, dtype=np.float64).reshape(len(group_ids), -1)
     channels = list(channels)
     reference = channels.index("G") if "G" in channels else len(channels) // 2

@@ -529,10 +529,12 @@ def nuisance_summary_lines(outcome) -> list[str]:
 
     lines = summary_lines(outcome.nuisances)
     for group, entry in outcome.gains.items():
-        for key, balance in entry.items():
-            if key.startswith("white_balance"):
-                gains = ", ".join(f"{channel} {gain:.3f}" for channel, gain in balance.items())
-                lines.append(f"{key.replace('_', ' ')} of group {group}: {gains} (exposure {entry['exposure']:.4g})")
+        balances = [(key, value) for key, value in entry.items() if key.startswith("white_balance")]
+        for key, balance in balances:
+            gains = ", ".join(f"{channel} {gain:.3f}" for channel, gain in balance.items())
+            lines.append(f"{key.replace('_', ' ')} of group {group}: {gains} (exposure {entry['exposure']:.4g})")
+        if not balances:
+            lines.append(f"exposure of group {group}: {entry['exposure']:.4g}")
     return lines
 
 

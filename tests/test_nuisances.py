@@ -129,3 +129,23 @@ def test_vignetting_needs_the_samples_image_radius():
     samples = spectral(np.full((10, 3), 0.05), view, azimuth, sun, group, base.wavelengths_nm)
     with pytest.raises(OptionError, match="--fit-vignetting needs samples from photos"):
         AccurateSkyModel(samples, base, ("mie_phase_g",), coarse_sizes="tiny", relative=True, vignetting=True)
+
+
+def test_the_gains_report_states_the_exposure_and_the_white_balance_relative_to_green():
+    from fit.nuisances import gains_report
+
+    exposure = np.array([[2.0, 4.0, 1.0], [3.0, 3.0, 3.0]])  # (groups, R G B): the scale on the model's colours
+    report = gains_report(exposure, np.array([0, 5]), ("R", "G", "B"), relative=True, white_balance=True)
+    assert report["0"]["exposure"] == 4.0
+    assert report["0"]["white_balance_relative_to_G"] == {"R": 0.5, "G": 1.0, "B": 0.25}
+    assert report["5"]["white_balance_relative_to_G"]["B"] == 1.0
+    assert gains_report(np.array([[0.7], [0.8]]), np.array([0, 1]), ("R", "G", "B"), relative=True, white_balance=False) == {
+        "0": {"exposure": 0.7}, "1": {"exposure": 0.8}}
+    assert gains_report(np.ones((2, 1)), np.array([0, 1]), ("L_550",), relative=False, white_balance=False) == {}
+
+
+def test_the_image_radius_is_0_at_the_centre_and_1_at_the_corners():
+    radius = normalised_image_radius(np.array([[149, 99], [0, 0], [299, 199], [299, 99]]), 300, 200)
+    assert radius[0] == pytest.approx(0.0, abs=0.01)
+    assert radius[1] == pytest.approx(1.0, abs=0.01) and radius[2] == pytest.approx(1.0, abs=0.01)
+    assert radius[3] == pytest.approx(150 / math.hypot(150, 100), abs=0.01)
