@@ -149,3 +149,12 @@ def test_the_image_radius_is_0_at_the_centre_and_1_at_the_corners():
     assert radius[0] == pytest.approx(0.0, abs=0.01)
     assert radius[1] == pytest.approx(1.0, abs=0.01) and radius[2] == pytest.approx(1.0, abs=0.01)
     assert radius[3] == pytest.approx(150 / math.hypot(150, 100), abs=0.01)
+
+
+def test_a_samples_csv_with_an_image_radius_outside_0_to_1_is_refused_naming_the_file_line_and_column(tmp_path):
+    from atmos_warp.errors import InputFileError
+
+    path = tmp_path / "bad.csv"
+    path.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,R,G,B,image_radius\n10,0,30,1,1,1,0.5\n20,40,30,1,1,1,1.5\n")
+    with pytest.raises(InputFileError, match=r"bad.csv line 3, column image_radius: 1.5 is outside 0..1"):
+        read_samples_csv(path)
