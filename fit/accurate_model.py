@@ -52,10 +52,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from atmos_warp.errors import OptionError
+from atmos_warp.lookups import sky_coordinates
 from atmos_warp.parameters import AtmosphereParameters
 from atmos_warp.precompute import AtmospherePrecomputation
-
-from atmos_warp.lookups import sky_coordinates
 
 from .direct_single_scattering import DirectSingleScattering
 from .model import DEFAULT_ROBUST_SCALE, SkyModel, WarpSkyRadiance, prepare_observations

@@ -328,18 +328,24 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
     previous = None
     converged = False
     decrement = math.inf
-    heldout_geometry = heldout_obs = None
+    heldout_obs = None
     if heldout is not None:
         heldout_obs = prepare_observations(heldout)
+
+    def heldout_geometry(z_):
+        """The held-out samples' rays, turned by the heading offsets at z_ of the groups the fit has."""
+        if heldout_obs is None:
+            return None
         from atmos_warp.lookups import sky_coordinates
 
-        heldout_geometry = sky_coordinates(model.initial, heldout_obs.altitude_m, np.radians(heldout_obs.view_zenith_deg),
-                                           np.radians(heldout_obs.sun_zenith_deg), np.radians(heldout_obs.azimuth_deg))
+        offsets, _ = model.nuisances.for_other_samples(np.asarray(z_)[model.n_free:], heldout_obs)
+        return sky_coordinates(model.initial, heldout_obs.altitude_m, np.radians(heldout_obs.view_zenith_deg),
+                               np.radians(heldout_obs.sun_zenith_deg), np.radians(heldout_obs.azimuth_deg) + offsets)
     _, _, largest_step = _coordinate_limits(model)
     radius = largest_step.copy()
     say(f"refresh 1: {model.reference_sizes} tables and their gradient at the current answer")
     tic = time.perf_counter()
-    reference = model.reference_evaluation(z, heldout_geometry, gradient=True)
+    reference = model.reference_evaluation(z, heldout_geometry(z), gradient=True)
     model.sigma = reference["sigma"]  # fixed from here on, so that the refreshes' objectives compare
     for refresh in range(1, MAX_REFRESHES + 1):
         model.refresh_correction(z, reference, previous)
@@ -359,7 +365,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         predicted = start_objective - last.objective
         tic = time.perf_counter()
         say(f"refresh {refresh + 1}: {model.reference_sizes} tables and their gradient at the solve's answer")
-        candidate = model.reference_evaluation(last.z, heldout_geometry, gradient=True, sigma=model.sigma)
+        candidate = model.reference_evaluation(last.z, heldout_geometry(last.z), gradient=True, sigma=model.sigma)
         actual = reference["objective"] - candidate["objective"]
         ratio = actual / predicted if predicted > 0 else -1.0
         # Trust-region model management: keep the step if the reference model fell, widen or narrow the region.
@@ -392,8 +398,8 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                f"promises a fall of {decrement:.3g} (tolerance {tolerance:g})")
     heldout_report = None
     if heldout is not None:
-        predicted = model.radiance_elsewhere(z, heldout_geometry, reference["extra_multiple"])
-        heldout_report = _heldout_errors(model, heldout_obs, predicted, exposure)
+        predicted = model.radiance_elsewhere(z, heldout_geometry(z), reference["extra_multiple"])
+        heldout_report = _heldout_errors(model, heldout_obs, predicted, model.nuisances.for_other_samples(z[model.n_free:], heldout_obs)[1])
     return FitOutcome(
         parameters=model.parameters(z), free=model.free, quantities=outcome_quantities,
         initial_quantities={name: model.quantities.initial[name] for name in model.free},
@@ -453,17 +459,19 @@ def _uncertainties(model: AccurateSkyModel, z, covariance) -> tuple[dict[str, fl
     return std_errors, determined
 
 
-def _heldout_errors(model: AccurateSkyModel, observations, radiance: np.ndarray, exposure: np.ndarray) -> dict[str, Any]:
+def _heldout_errors(model: AccurateSkyModel, observations, radiance: np.ndarray, log_gain: np.ndarray | None = None) -> dict[str, Any]:
     """Relative RMS per channel of the fitted atmosphere on held-out samples (the fit's model: exact single
     scattering and the reference tables' higher orders, `AccurateSkyModel.radiance_elsewhere`).
 
     For relative data the held-out samples get their own closed-form exposure per group (and white
-    balance), the one thing solved on them; absolute data are predicted as they are.
+    balance), the one thing solved on them; absolute data are predicted as they are. The heading
+    offsets and vignetting of the groups the fit had are applied (`Nuisances.for_other_samples`;
+    `log_gain` is the vignetting's log V(r)).
     """
     from .model import SkyModel
 
     held = SkyModel(None, model.initial, ("mie_phase_g",), model.sky.relative, white_balance=model.sky.white_balance,
                     sizes=model.coarse_sizes, orders=model.orders, robust_scale=model.sky.robust_scale,
                     model_wavelengths_nm=model.initial.wavelengths_nm if observations.is_rgb else None, observations=observations)
-    residuals, _ = held.residuals_of_radiance(jnp.asarray(radiance))
+    residuals, _ = held.residuals_of_radiance(jnp.asarray(radiance), None if log_gain is None else jnp.asarray(log_gain))
     return {"n_samples": observations.n_samples, "rel_rms": relative_rms_per_channel(np.asarray(residuals), observations)}

@@ -119,6 +119,21 @@ class Nuisances:
         r2 = self._radius * self._radius
         return jnp.log(1.0 + k2 * r2 + k4 * r2 * r2)[:, None]
 
+    def for_other_samples(self, zn, observations) -> tuple[np.ndarray, np.ndarray | None]:
+        """(heading offset (n,) radians, log V(r) (n, 1) or None) of other samples (held out): the
+        nuisances of their group where the fit had that group, none where it did not (numpy)."""
+        zn = np.asarray(zn, dtype=np.float64)
+        position = {int(g): k for k, g in enumerate(self.observations.group_ids)}
+        k = np.array([position.get(int(g), -1) for g in np.asarray(observations.group_ids)[observations.group_index]], dtype=np.int64)
+        known, k = k >= 0, np.maximum(k, 0)
+        offsets = np.where(known, zn[self._heading][k], 0.0) if self.heading_offset else np.zeros(k.size)
+        radius = getattr(observations, "image_radius", None)
+        if not self.vignetting or radius is None:
+            return offsets, None
+        r2 = np.asarray(radius, dtype=np.float64) ** 2
+        k2, k4 = np.where(known, zn[self._k2][k], 0.0), np.where(known, zn[self._k4][k], 0.0)
+        return offsets, np.log(1.0 + k2 * r2 + k4 * r2 * r2)[:, None]
+
     def prior_residuals(self, zn) -> jnp.ndarray:
         """The weak priors' z-scores (mean 0)."""
         if not self.size:

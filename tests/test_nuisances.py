@@ -158,3 +158,21 @@ def test_a_samples_csv_with_an_image_radius_outside_0_to_1_is_refused_naming_the
     path.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,R,G,B,image_radius\n10,0,30,1,1,1,0.5\n20,40,30,1,1,1,1.5\n")
     with pytest.raises(InputFileError, match=r"bad.csv line 3, column image_radius: 1.5 is outside 0..1"):
         read_samples_csv(path)
+
+
+def test_held_out_samples_get_the_nuisances_of_their_group_and_none_for_a_group_the_fit_never_saw():
+    from fit.model import prepare_observations
+    from fit.nuisances import Nuisances
+
+    def observations(groups, radius):
+        n = len(groups)
+        return prepare_observations(SkySamples(np.full(n, 30.0), np.zeros(n), np.full(n, 40.0), np.zeros(n), np.ones(n), np.ones((n, 3)),
+                                               ("R", "G", "B"), np.array(groups), image_radius=np.array(radius)))
+
+    nuisances = Nuisances(observations([0, 1], [0.2, 0.4]), heading_offset=True, vignetting=True)
+    zn = np.array([0.01, 0.02, -0.3, -0.1, -0.2, 0.05])  # offsets of groups 0, 1; k2, k4 of group 0; k2, k4 of group 1
+    offsets, log_gain = nuisances.for_other_samples(zn, observations([1, 7, 0], [1.0, 1.0, 0.5]))
+    np.testing.assert_allclose(offsets, [0.02, 0.0, 0.01])
+    np.testing.assert_allclose(log_gain[:, 0], np.log([1 - 0.2 + 0.05, 1.0, 1 - 0.3 * 0.25 - 0.1 * 0.0625]))
+    np.testing.assert_allclose(np.asarray(nuisances.log_vignetting(zn))[:, 0], np.log([1 - 0.3 * 0.04 - 0.1 * 0.0016,
+                                                                                     1 - 0.2 * 0.16 + 0.05 * 0.0256]))
