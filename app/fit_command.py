@@ -280,7 +280,14 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
         if not args.quiet:
             print(f"[atmos-warp] fit {message}", file=sys.stderr, flush=True)
 
-    outcome = fit_sky(fitted_samples, initial, free, max_steps=args.max_steps or 30, heldout=heldout, progress=progress, **options)
+    from fit.identifiability import NotDetermined
+
+    try:
+        outcome = fit_sky(fitted_samples, initial, free, max_steps=args.max_steps or 30, heldout=heldout, progress=progress, **options)
+    except NotDetermined as undetermined:  # no answer to write: the data say nothing about these
+        print(f"atmos-warp fit: not determined: {undetermined} have no effect on the samples (their columns of the "
+              "Jacobian are zero); fix them (fewer --free) or give samples they affect; nothing was written", file=sys.stderr)
+        raise SystemExit(3) from None
     written = write_outcome_outputs(args.output, outcome, fitted_samples, photo=photos or None)
     written = {**written, **{f"mask{index}": path for index, path in enumerate(write_photo_masks(args.output, photos))}}
     rms = ", ".join(f"{k} {100 * v:.1f} %" for k, v in outcome.rel_rms_final.items())

@@ -87,3 +87,25 @@ def undetermined_parameters(information: np.ndarray, gradient: np.ndarray | None
         chi2_slope = scale * np.abs(np.asarray(gradient, dtype=np.float64))
         flat &= chi2_slope < CHI2_PER_UNIT_FLOOR
     return [name for name, is_flat in zip(names, flat) if is_flat]
+
+
+class NotDetermined(Exception):
+    """The data do not determine these free parameters (`names`): there is no answer to report."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        super().__init__(", ".join(names))
+        self.names = list(names)
+
+
+def undetermined_coordinates(data_jacobian: np.ndarray, names: Sequence[str]) -> list[str]:
+    """The names of the solver coordinates that the data residuals do not depend on.
+
+    For a least-squares engine whose residuals F are already in units of their noise (the
+    quantities engine's F = r / sigma), chi^2 = |F|^2 and a unit move of coordinate i changes
+    it by about |dF/dz_i|^2: the squared norm of the Jacobian's column over the data rows (the
+    prior's rows excluded: a prior determines nothing about the data). Below
+    `CHI2_PER_UNIT_FLOOR` the data do not determine the coordinate. A NaN column is a failure
+    of the model, reported as such by the solver, not a flat direction.
+    """
+    chi2_per_unit = np.sum(np.square(np.asarray(data_jacobian, dtype=np.float64)), axis=0)
+    return [name for name, value in zip(names, chi2_per_unit) if value < CHI2_PER_UNIT_FLOOR]

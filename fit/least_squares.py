@@ -56,6 +56,7 @@ import numpy as np
 from atmos_warp.errors import OptionError
 from atmos_warp.parameters import AtmosphereParameters
 
+from .identifiability import NotDetermined, undetermined_coordinates
 from .accurate_model import AccurateSkyModel
 from .model import FitError, prepare_observations, relative_rms_per_channel
 from .nuisances import gains_report
@@ -301,6 +302,13 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         intermediate = WarpSkyRadiance(model.initial, model.quantities.touched_keys, model.geometry, intermediate_sizes,
                                        orders, lookup="multiple")
     follow(model.z0)
+    # Every free quantity (and nuisance) must change the data, or the solver stops at once and
+    # looks converged (fit/identifiability.py): the data rows of the Jacobian at the start say.
+    jacobian = model.jacobian(model.z0)
+    data_rows = jacobian.shape[0] - int(np.size(model.prior_residuals(model.z0)))
+    undetermined = undetermined_coordinates(jacobian[:data_rows], model.coordinate_names)
+    if undetermined:
+        raise NotDetermined(undetermined)
     rms_initial, colours_initial, _ = _rms(model, model.z0)
     first = _first_stage(model, model.z0, max_steps, tolerance, say, "first stage", follow)
     starts = [{"start": "initial", "objective": first.objective, "converged": first.converged,

@@ -422,3 +422,24 @@ def test_every_photo_mask_beside_the_fit_is_checked(capsys, work):
     mask.write_bytes(b"not read")
     assert_refused(capsys, work, ["fit", "--photo", photo, "--photo", photo, "--camera", "equirect", "--mask", mask, "--mask", mask,
                                   "-o", work / "f.json"], "mask", "f.mask0.png", "input --mask")
+
+
+def test_quantities_engine_names_what_the_samples_do_not_determine(capsys, work):
+    """Samples all below the horizon seen from the ground: no quantity changes them (exit 3, nothing written)."""
+    below = work / "below.csv"
+    rows = "".join(f"{100 + 3 * i},{17 * i % 360},40,{0.01 + 0.001 * i},0.02,0.04\n" for i in range(20))
+    below.write_text(SAMPLES_HEADER + rows)
+    before = snapshot(work)
+    code, err = run_cli(capsys, "fit", below, "--engine", "quantities", "--coarse-size", "tiny", "--table-size", "small",
+                        "--free", "rayleigh_scale_height_m", "--prior", "none", "-o", work / "f.json")
+    assert code == 3, err
+    assert "not determined: rayleigh_scale_height_m have no effect" in err
+    assert "converged" not in err
+    assert {k: v for k, v in snapshot(work).items() if not k.startswith("cache")} == {k: v for k, v in before.items() if not k.startswith("cache")}
+
+
+def test_a_zero_jacobian_column_is_undetermined_and_a_nan_one_is_not():
+    from fit.identifiability import undetermined_coordinates
+
+    jacobian = np.array([[1.0, 0.0, np.nan], [2.0, 1e-5, np.nan]])
+    assert undetermined_coordinates(jacobian, ["a", "b", "c"]) == ["b"]
