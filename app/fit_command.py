@@ -17,7 +17,7 @@ from fit.quantities import DEFAULT_FREE as FREE_QUANTITIES
 from fit.quantities import QUANTITIES
 
 from .options import (
-    ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, MAX_STEPS, SAMPLES_PER_PHOTO, SUN_ZENITH_DEG, check_sun_within_tables, check_tables_fit,
+    ALTITUDE_M, LATITUDE_DEG, LONGITUDE_DEG, MAX_STEPS, ORDERS, SAMPLES_PER_PHOTO, SUN_ZENITH_DEG, check_sun_within_tables, check_tables_fit,
     in_option_names,
 )
 from .outputs import check_paths, output_path
@@ -422,7 +422,7 @@ def add_subcommands(commands) -> None:
                    help="quantities: also fit a heading (azimuth) offset per group, +-15 deg, prior sd 5 deg (scanners' alignment)")
     p.add_argument("--fit-vignetting", action="store_true",
                    help="quantities: also fit a radial vignetting 1 + k2 r^2 + k4 r^4 per photo (r = 1 at the image corners)")
-    p.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
+    p.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4)"))
     p.add_argument("--max-steps", type=MAX_STEPS, help=MAX_STEPS.help("bfgs: optimizer steps at most (default 100); quantities: per solve (default 30)"))
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")
     p.add_argument("-o", "--output", type=output_path, help="FITTED.json (report and plots beside it)")
@@ -435,6 +435,6 @@ def add_subcommands(commands) -> None:
     v.add_argument("--white-balance", action="store_true", help="also solve a gain per colour channel (photos)")
     _add_photo_options(v)
     v.add_argument("--table-size", default="bruneton", help="tables of the prediction (default bruneton)")
-    v.add_argument("--orders", type=int, default=4, help="scattering orders (default 4)")
+    v.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4)"))
     v.add_argument("-o", "--output", type=output_path, required=True, help="VALIDATION.json (the plot beside it)")
     v.set_defaults(handler=command_validate)

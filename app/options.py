@@ -14,6 +14,7 @@ from pathlib import Path
 
 from atmos_warp.errors import AtmosWarpError, InputFileError, OptionError
 from atmos_warp.parameters import PRESETS, AtmosphereParameters, earth, preset
+from atmos_warp.tables import MAX_ORDERS
 
 
 class Parser(argparse.ArgumentParser):
@@ -109,6 +110,7 @@ LONGITUDE_DEG = OptionRange("--lon", -180.0, 180.0, "degrees")
 SAMPLES_PER_PHOTO = OptionRange("--samples-per-photo", 1, 1_000_000, "", integer=True)
 MAX_STEPS = OptionRange("--max-steps", 1, 100_000, "", integer=True)
 EXPOSURE = OptionRange("--exposure", 0.0, 1e30, "", low_open=True)
+ORDERS = OptionRange("--orders", 1, MAX_ORDERS, "", integer=True)
 
 
 def add_parameters_options(parser: argparse.ArgumentParser, required: bool = False) -> None:
@@ -130,7 +132,7 @@ def add_table_options(
         default=default_size,
         help="table sizes: bruneton | small | tiny | large, optionally with overrides, e.g. 'bruneton,scattering_nu=32'",
     )
-    parser.add_argument("--orders", type=int, default=4, help="scattering orders (default 4; hazy skies need more)")
+    parser.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4; hazy skies need more)"))
     if with_source:
         parser.add_argument("--tables", type=Path, help="precomputed tables (.npz) instead of computing or using the cache")
         parser.add_argument("--no-cache", action="store_true", help="neither read nor write the table cache")
@@ -218,12 +220,10 @@ def check_tables_fit(spec, parameters: AtmosphereParameters, orders: int, option
 
     Prints the estimated time and memory (atmos_warp/resources.py) when the precompute is long.
     """
-    from atmos_warp.precompute import MAX_ORDERS
     from atmos_warp.resources import available_memory_bytes, format_bytes, format_seconds, table_memory_bytes, table_seconds
     from atmos_warp.tables import table_sizes
 
-    if not 1 <= orders <= MAX_ORDERS:
-        raise OptionError(f"--orders {orders!r} is out of range; valid range is [1, {MAX_ORDERS}]")
+    ORDERS.check(orders)
     try:
         sizes = table_sizes(spec)
     except OptionError as error:  # atmos_warp/tables.py names --size; this command's option may be another

@@ -38,7 +38,7 @@ from .errors import OptionError
 from .parallel import RowSplitter, SharedArrays
 from .parameters import AtmosphereParameters
 from .reference import density_sphere_of_rows
-from .tables import AtmosphereTables, TableSizes, table_sizes
+from .tables import MAX_ORDERS, AtmosphereTables, TableSizes, table_sizes
 
 #: parameters key -> row of the per-group `spectral` array
 SPECTRAL_ROW_OF_KEY = {
@@ -57,7 +57,6 @@ SCALAR_ENTRY_OF_KEY = {
     "ozone_center_altitude_m": 3,
     "ozone_width_m": 4,
 }
-MAX_ORDERS = 50
 #: How the scattering density is computed: two passes on a grid in the sun's frame (the default,
 #: kernels/scattering_density.py) or Bruneton's single pass in each view's frame
 #: (kernels/multiple_scattering.py).

@@ -31,6 +31,9 @@ from .parameters import AtmosphereParameters
 #: Bump when the tables' content changes for the same inputs (it keys the table cache).
 TABLES_FORMAT_VERSION = 1
 
+#: The most scattering orders a precompute computes (each order is one density and one ray integral).
+MAX_ORDERS = 50
+
 #: The most intervals of the integrals along a ray (TableSizes' *_intervals).
 MAX_RAY_INTERVALS = 10000
 
