@@ -25,7 +25,6 @@ from pathlib import Path
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 FORWARD_TARGET_S = 60.0
-BRUNETON_CPU_REFERENCE_47_S = 776.0  # his double-precision CPU reference, 4 orders, both cores
 
 
 def stage_totals(timings_s: dict[str, float]) -> dict[str, float]:
@@ -103,8 +102,8 @@ def result_rows(result: dict, frame: str, size: str, n: int, backward: bool) -> 
         rows.append((stage, frame, size, n, seconds, seconds / forward))
     target = FORWARD_TARGET_S if size == "bruneton" else float("nan")
     rows.append(("forward", frame, size, n, forward, forward / target))
-    if size == "bruneton" and n == 47:
-        rows.append(("forward vs Bruneton CPU reference (776 s)", frame, size, n, forward, forward / BRUNETON_CPU_REFERENCE_47_S))
+    # No ratio to Bruneton's CPU reference here: other implementations are compared only from runs on
+    # the same machine, side by side (BENCHMARKS.md).
     if backward:
         for stage, seconds in result["backward_stages_s"].items():
             rows.append((f"adjoint of {stage}", frame, size, n, seconds, seconds / result["backward_s"]))
