@@ -5,6 +5,10 @@ Cornette-Shanks phase) with exponential density profiles exp(-h/H), an ozone lay
 absorbs, with a tent-shaped density (1 at its centre, 0 at centre +- width/2), and a Lambertian
 ground. Everything is in SI units; every key of the JSON form carries its unit.
 
+What each key is (unit, per wavelength or not, valid range, where the kernels read it, how a fit
+moves it) is written once, in `atmos_warp.parameter_registry`; this module's lists, validation
+and JSON derive from it.
+
 Per-wavelength quantities are tuples in the order of `wavelengths_nm`. In JSON a scalar given
 for a per-wavelength key applies to all wavelengths.
 
@@ -29,94 +33,22 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from . import parameter_registry
 from .atomic_io import write_text_atomic
 from .errors import InputFileError, ParameterError
 
-#: The JSON keys, in the order they are written.
-KEYS = (
-    "wavelengths_nm",
-    "solar_irradiance_w_m2_nm",
-    "sun_angular_radius_rad",
-    "bottom_radius_m",
-    "top_radius_m",
-    "rayleigh_scattering_per_m",
-    "rayleigh_scale_height_m",
-    "mie_scattering_per_m",
-    "mie_extinction_per_m",
-    "mie_scale_height_m",
-    "mie_phase_g",
-    "ozone_absorption_per_m",
-    "ozone_center_altitude_m",
-    "ozone_width_m",
-    "ground_albedo",
-    "mu_s_min",
-)
-
-#: Keys whose value is one number per wavelength.
-PER_WAVELENGTH_KEYS = (
-    "wavelengths_nm",
-    "solar_irradiance_w_m2_nm",
-    "rayleigh_scattering_per_m",
-    "mie_scattering_per_m",
-    "mie_extinction_per_m",
-    "ozone_absorption_per_m",
-    "ground_albedo",
-)
-
-#: Keys the tables are differentiable with respect to (through the Warp tape).
-DIFFERENTIABLE_KEYS = (
-    "solar_irradiance_w_m2_nm",
-    "rayleigh_scattering_per_m",
-    "rayleigh_scale_height_m",
-    "mie_scattering_per_m",
-    "mie_extinction_per_m",
-    "mie_scale_height_m",
-    "mie_phase_g",
-    "ozone_absorption_per_m",
-    "ozone_center_altitude_m",
-    "ozone_width_m",
-    "ground_albedo",
-)
-
-#: The wavelengths an atmosphere may be simulated at, nm: the one range of the JSON key
-#: `wavelengths_nm` and of the CLI's `--wavelengths` (colour output further needs samples in
-#: the CIE range, see atmos_warp.spectrum).
-WAVELENGTH_RANGE_NM = (100.0, 3000.0)
-
-#: Valid ranges, (low, high, low_inclusive, high_inclusive), for each key's values.
-_RANGES = {
-    "wavelengths_nm": (*WAVELENGTH_RANGE_NM, True, True),
-    "solar_irradiance_w_m2_nm": (0.0, 1e3, True, True),
-    "sun_angular_radius_rad": (0.0, 0.1, False, True),
-    "bottom_radius_m": (1e3, 1e9, True, True),
-    "top_radius_m": (1e3, 1e9, True, True),
-    "rayleigh_scattering_per_m": (0.0, 1e-2, True, True),
-    "rayleigh_scale_height_m": (1.0, 1e6, True, True),
-    "mie_scattering_per_m": (0.0, 1e-2, True, True),
-    "mie_extinction_per_m": (0.0, 1e-2, True, True),
-    "mie_scale_height_m": (1.0, 1e6, True, True),
-    "mie_phase_g": (-1.0, 1.0, False, False),
-    "ozone_absorption_per_m": (0.0, 1e-2, True, True),
-    "ozone_center_altitude_m": (0.0, 1e6, True, True),
-    "ozone_width_m": (1.0, 1e6, True, True),
-    "ground_albedo": (0.0, 1.0, True, True),
-    "mu_s_min": (-1.0, 0.0, True, False),
-}
-
-
-def _range_text(key: str) -> str:
-    low, high, low_in, high_in = _RANGES[key]
-    return f"{'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
+#: The registry (atmos_warp.parameter_registry) describes every key once; these are its lists.
+KEYS = parameter_registry.KEYS
+PER_WAVELENGTH_KEYS = parameter_registry.PER_WAVELENGTH_KEYS
+DIFFERENTIABLE_KEYS = parameter_registry.DIFFERENTIABLE_KEYS
+WAVELENGTH_RANGE_NM = parameter_registry.WAVELENGTH_RANGE_NM
 
 
 def _check_range(key: str, values: np.ndarray) -> None:
-    low, high, low_in, high_in = _RANGES[key]
+    valid = parameter_registry.entry(key).valid_range
     for value in np.atleast_1d(values):
-        ok = math.isfinite(value)
-        ok = ok and (value >= low if low_in else value > low)
-        ok = ok and (value <= high if high_in else value < high)
-        if not ok:
-            raise ParameterError(f"{key} = {float(value)!r} is out of range; valid range is {_range_text(key)}")
+        if not valid.contains(value):
+            raise ParameterError(f"{key} = {float(value)!r} is out of range; valid range is {valid.text()}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,12 +97,15 @@ class AtmosphereParameters:
             raise ParameterError(
                 f"top_radius_m = {self.top_radius_m!r} must be greater than bottom_radius_m = {self.bottom_radius_m!r}"
             )
-        for i, (scattering, extinction) in enumerate(zip(self.mie_scattering_per_m, self.mie_extinction_per_m)):
-            if scattering > extinction * (1 + 1e-9):
-                raise ParameterError(
-                    f"mie_scattering_per_m = {scattering!r} exceeds mie_extinction_per_m = {extinction!r} at "
-                    f"{self.wavelengths_nm[i]:g} nm; valid range is [0, mie_extinction_per_m]"
-                )
+        for bounded in parameter_registry.REGISTRY:
+            if bounded.at_most is None:
+                continue
+            for i, (value, bound) in enumerate(zip(getattr(self, bounded.key), getattr(self, bounded.at_most))):
+                if value > bound * (1 + 1e-9):
+                    raise ParameterError(
+                        f"{bounded.key} = {value!r} exceeds {bounded.at_most} = {bound!r} at "
+                        f"{self.wavelengths_nm[i]:g} nm; valid range is [{bounded.valid_range.low:g}, {bounded.at_most}]"
+                    )
         thickness = self.top_radius_m - self.bottom_radius_m
         if self.ozone_center_altitude_m > thickness:
             raise ParameterError(
@@ -248,6 +183,11 @@ class AtmosphereParameters:
 
         data = read_json_file(path, "parameters file")
         return AtmosphereParameters.from_dict(data, source=str(path))
+
+
+# The fields are written out (typed, readable); they must be the registry's keys, in its order.
+if tuple(field.name for field in dataclasses.fields(AtmosphereParameters)) != KEYS:
+    raise RuntimeError("AtmosphereParameters' fields are not atmos_warp.parameter_registry.KEYS, in that order")
 
 
 def _as_number(value: Any) -> float:

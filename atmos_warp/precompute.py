@@ -36,27 +36,11 @@ import warp as wp
 from . import kernel_variants
 from .errors import OptionError
 from .parallel import RowSplitter, SharedArrays
+from .parameter_registry import ATMOSPHERE_FIELD_OF_KEY, SCALAR_ENTRY_OF_KEY, SPECTRAL_ROW_OF_KEY
 from .parameters import AtmosphereParameters
 from .reference import density_sphere_of_rows
 from .tables import MAX_ORDERS, AtmosphereTables, TableSizes, table_sizes
 
-#: parameters key -> row of the per-group `spectral` array
-SPECTRAL_ROW_OF_KEY = {
-    "solar_irradiance_w_m2_nm": 0,
-    "rayleigh_scattering_per_m": 1,
-    "mie_scattering_per_m": 2,
-    "mie_extinction_per_m": 3,
-    "ozone_absorption_per_m": 4,
-    "ground_albedo": 5,
-}
-#: parameters key -> entry of the shared `scalars` array
-SCALAR_ENTRY_OF_KEY = {
-    "rayleigh_scale_height_m": 0,
-    "mie_scale_height_m": 1,
-    "mie_phase_g": 2,
-    "ozone_center_altitude_m": 3,
-    "ozone_width_m": 4,
-}
 #: How the scattering density is computed: two passes on a grid in the sun's frame (the default,
 #: kernels/scattering_density.py) or Bruneton's single pass in each view's frame
 #: (kernels/multiple_scattering.py).
@@ -181,10 +165,8 @@ class AtmospherePrecomputation:
         p = self.parameters
         k = self.k
         self.atmosphere = k.geometry.Atmosphere()
-        self.atmosphere.bottom_radius = k.precision.real(p.bottom_radius_m)
-        self.atmosphere.top_radius = k.precision.real(p.top_radius_m)
-        self.atmosphere.mu_s_min = k.precision.real(p.mu_s_min)
-        self.atmosphere.sun_angular_radius = k.precision.real(p.sun_angular_radius_rad)
+        for key, field_name in ATMOSPHERE_FIELD_OF_KEY.items():
+            setattr(self.atmosphere, field_name, k.precision.real(getattr(p, key)))
 
         scalars = np.zeros(k.precision.SCALAR_ENTRIES, dtype=self.numpy_real)
         for key, entry in SCALAR_ENTRY_OF_KEY.items():

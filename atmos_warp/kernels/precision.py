@@ -9,27 +9,29 @@ differences, which float32 cannot resolve). Every literal in kernel code is ther
 
 import warp as wp
 
+from atmos_warp.parameter_registry import SCALAR_ENTRIES, SPECTRAL_ROWS, kernel_index  # noqa: F401 (re-exported)
+
 IS_FLOAT64 = __package__.endswith("_f64")
 real = wp.float64 if IS_FLOAT64 else wp.float32
 vec2r = wp.types.vector(2, real)
 vec3r = wp.types.vector(3, real)
 vec4r = wp.types.vector(4, real)
 
+# The slots of the packed parameter arrays, by the names the kernels use; the numbers are the
+# registry's (atmos_warp.parameter_registry), which precompute.py fills the arrays by.
 # Rows of the per-channel parameter array `spectral` (one vec3 per row: 3 wavelengths at once).
-SOLAR_IRRADIANCE = wp.constant(0)
-RAYLEIGH_SCATTERING = wp.constant(1)
-MIE_SCATTERING = wp.constant(2)
-MIE_EXTINCTION = wp.constant(3)
-OZONE_ABSORPTION = wp.constant(4)
-GROUND_ALBEDO = wp.constant(5)
-SPECTRAL_ROWS = 6
+SOLAR_IRRADIANCE = wp.constant(kernel_index("solar_irradiance_w_m2_nm"))
+RAYLEIGH_SCATTERING = wp.constant(kernel_index("rayleigh_scattering_per_m"))
+MIE_SCATTERING = wp.constant(kernel_index("mie_scattering_per_m"))
+MIE_EXTINCTION = wp.constant(kernel_index("mie_extinction_per_m"))
+OZONE_ABSORPTION = wp.constant(kernel_index("ozone_absorption_per_m"))
+GROUND_ALBEDO = wp.constant(kernel_index("ground_albedo"))
 
 # Entries of the scalar parameter array `scalars`.
-RAYLEIGH_SCALE_HEIGHT = wp.constant(0)
-MIE_SCALE_HEIGHT = wp.constant(1)
-MIE_PHASE_G = wp.constant(2)
-OZONE_CENTER_ALTITUDE = wp.constant(3)
-OZONE_WIDTH = wp.constant(4)
-SCALAR_ENTRIES = 5
+RAYLEIGH_SCALE_HEIGHT = wp.constant(kernel_index("rayleigh_scale_height_m"))
+MIE_SCALE_HEIGHT = wp.constant(kernel_index("mie_scale_height_m"))
+MIE_PHASE_G = wp.constant(kernel_index("mie_phase_g"))
+OZONE_CENTER_ALTITUDE = wp.constant(kernel_index("ozone_center_altitude_m"))
+OZONE_WIDTH = wp.constant(kernel_index("ozone_width_m"))
 
 PI = wp.constant(real(3.14159265358979323846))
