@@ -31,7 +31,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from atmos_warp.lookups import TableLookup  # noqa: E402
-from atmos_warp.parameters import earth  # noqa: E402
+from atmos_warp.parameters import DIFFERENTIABLE_KEYS, PER_WAVELENGTH_KEYS, earth  # noqa: E402
 from atmos_warp.precompute import precompute_tables  # noqa: E402
 from fit.model import DEFAULT_FREE, SkyModel  # noqa: E402
 from fit.samples import SkySamples  # noqa: E402
@@ -71,11 +71,7 @@ def benchmark_samples(count: int, truth, sizes: str = "small", seed: int = 0) ->
 
 
 #: Every fittable key, one free value per wavelength where a key has several: the most a fit can free.
-ALL_FREE = (
-    "solar_irradiance_w_m2_nm[*]", "rayleigh_scattering_per_m[*]", "rayleigh_scale_height_m", "mie_scale_height_m",
-    "mie_scattering_per_m[*]", "mie_extinction_per_m[*]", "mie_phase_g", "ozone_absorption_per_m[*]",
-    "ozone_center_altitude_m", "ozone_width_m", "ground_albedo[*]",
-)
+ALL_FREE = tuple(f"{key}[*]" if key in PER_WAVELENGTH_KEYS else key for key in DIFFERENTIABLE_KEYS)
 
 
 def pass_timings(samples: SkySamples, sizes: str, repeats: int = 3, free=DEFAULT_FREE) -> tuple[float, float]:

@@ -15,7 +15,8 @@ the uncertainty estimate can all reach into the layer they need:
    * ``"mie_scattering_per_m[*]"``: one free value per wavelength (e.g. to let the aerosol
      extinction take an Angstrom slope).
 
-   The maps keep every value physical whatever theta is:
+   The maps keep every value physical whatever theta is (each key's `fit_transform` in
+   atmos_warp/parameter_registry.py says which applies):
 
    * positive quantities (scale heights, coefficients, solar irradiance, ozone geometry):
      ``value = initial * exp(theta)``;
@@ -89,6 +90,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+from atmos_warp import parameter_registry  # noqa: E402
 from atmos_warp.errors import AtmosWarpError, OptionError, ParameterError  # noqa: E402
 from atmos_warp.lookups import sky_coordinates  # noqa: E402
 from atmos_warp.parameters import (  # noqa: E402
@@ -114,17 +116,17 @@ DEFAULT_FREE = (
     "mie_phase_g",
     "ground_albedo",
 )
-#: Keys fitted on a log scale (value = initial * exp(theta)).
-LOG_SCALE_KEYS = (
-    "solar_irradiance_w_m2_nm",
-    "rayleigh_scattering_per_m",
-    "rayleigh_scale_height_m",
-    "mie_scale_height_m",
-    "ozone_absorption_per_m",
-    "ozone_center_altitude_m",
-    "ozone_width_m",
-)
-MIE_KEYS = ("mie_scattering_per_m", "mie_extinction_per_m")
+#: Keys fitted on a log scale (value = initial * exp(theta)), from the registry's fit transforms.
+LOG_SCALE_KEYS = parameter_registry.keys_with_fit_transform("log")
+#: (Mie scattering, Mie extinction): the key fitted as a fraction of its bound, and the bound.
+#: Layer 1 moves them together (module text); it is written for this one pair.
+(_FRACTION_KEY,) = parameter_registry.keys_with_fit_transform("fraction_of_bound")
+MIE_KEYS = (_FRACTION_KEY, parameter_registry.entry(_FRACTION_KEY).at_most)
+#: The transforms layer 1 implements: every one the registry names (checked here, at import).
+_IMPLEMENTED_TRANSFORMS = frozenset({"log", "logit", "tanh", "fraction_of_bound"})
+if set(parameter_registry.FIT_TRANSFORMS) != _IMPLEMENTED_TRANSFORMS:
+    raise RuntimeError(f"fit.model implements the fit transforms {sorted(_IMPLEMENTED_TRANSFORMS)}, "
+                       f"the registry names {sorted(parameter_registry.FIT_TRANSFORMS)}")
 #: |g| stays below this (the Cornette-Shanks phase function degenerates at |g| = 1).
 PHASE_G_LIMIT = 0.99
 #: The soft-L1 scale delta of the log-ratio residuals (10 %).
@@ -199,10 +201,11 @@ def parameters_at_wavelengths(parameters: AtmosphereParameters, wavelengths_nm: 
     """The same atmosphere at `wavelengths_nm` (in that order).
 
     Wavelengths the parameters already have are copied exactly (a reordering is exact). Others
-    are interpolated: coefficients that follow power laws (Rayleigh and Mie extinction, the
-    solar irradiance) linearly in log-log (extrapolated with the end segment's power law,
-    exact for Rayleigh's lambda^-4), the Mie single-scattering albedo, the ground albedo and
-    the ozone absorption linearly (held constant beyond the ends). For Earth, prefer
+    are interpolated by each key's rule in the registry (`ParameterEntry.across_wavelengths`):
+    coefficients that follow power laws (Rayleigh and Mie extinction, the solar irradiance)
+    linearly in log-log (extrapolated with the end segment's power law, exact for Rayleigh's
+    lambda^-4), the Mie single-scattering albedo (scattering / extinction), the ground albedo
+    and the ozone absorption linearly (held constant beyond the ends). For Earth, prefer
     `earth(wavelengths)`, whose tabulated data are better than any interpolation.
     """
     wanted = np.asarray([float(w) for w in wavelengths_nm], dtype=np.float64)
@@ -233,18 +236,19 @@ def parameters_at_wavelengths(parameters: AtmosphereParameters, wavelengths_nm: 
         result[above] = log_v[-1] + slope_high * (np.log(wanted[above]) - log_x[-1])
         return np.exp(result)
 
-    extinction = parameters.array("mie_extinction_per_m")
-    albedo = np.divide(parameters.array("mie_scattering_per_m"), extinction, out=np.ones_like(extinction), where=extinction > 0)
-    new_extinction = power_law(extinction)
-    changes = {
-        "wavelengths_nm": [float(w) for w in wanted],
-        "solar_irradiance_w_m2_nm": power_law(parameters.array("solar_irradiance_w_m2_nm")).tolist(),
-        "rayleigh_scattering_per_m": power_law(parameters.array("rayleigh_scattering_per_m")).tolist(),
-        "mie_extinction_per_m": new_extinction.tolist(),
-        "mie_scattering_per_m": (np.clip(linear(albedo), 0.0, 1.0) * new_extinction).tolist(),
-        "ozone_absorption_per_m": linear(parameters.array("ozone_absorption_per_m")).tolist(),
-        "ground_albedo": np.clip(linear(parameters.array("ground_albedo")), 0.0, 1.0).tolist(),
-    }
+    changes: dict[str, list[float]] = {"wavelengths_nm": [float(w) for w in wanted]}
+    spread = [e for e in parameter_registry.REGISTRY if e.across_wavelengths is not None]
+    for entry in sorted(spread, key=lambda e: e.at_most is not None):  # bounds before what they bound
+        values = parameters.array(entry.key)
+        if entry.across_wavelengths == "power_law":
+            new_values = power_law(values)
+        elif entry.across_wavelengths == "linear":
+            new_values = linear(values)
+        else:  # linear_fraction_of_bound: the fraction (Mie: the single-scattering albedo), times the new bound
+            bound = parameters.array(entry.at_most)
+            fraction = np.divide(values, bound, out=np.ones_like(bound), where=bound > 0)
+            new_values = np.clip(linear(fraction), 0.0, 1.0) * np.asarray(changes[entry.at_most])
+        changes[entry.key] = new_values.tolist()
     return parameters.replace(**changes)
 
 
@@ -297,7 +301,7 @@ class ParameterTransform:
         p = self.initial
         for parameter in self.free:
             key = parameter.key
-            if key in LOG_SCALE_KEYS and np.any(p.array(key) <= 0):
+            if key in LOG_SCALE_KEYS and key not in MIE_KEYS and np.any(p.array(key) <= 0):  # Mie: below
                 raise OptionError(
                     f"free parameter {parameter.name}: its initial value {p.to_dict()[key]} is not positive; "
                     f"a log-scale fit needs a positive start"
@@ -340,14 +344,15 @@ class ParameterTransform:
             if key in MIE_KEYS:
                 continue
             shift = self._shift(theta, key)
-            initial = jnp.asarray(p.array(key))
-            if key in LOG_SCALE_KEYS:
-                out[key] = initial * jnp.exp(shift)
-            elif key == "mie_phase_g":
-                out[key] = PHASE_G_LIMIT * jnp.tanh(math.atanh(float(np.clip(p.mie_phase_g / PHASE_G_LIMIT, -0.999999, 0.999999))) + shift)
-            elif key == "ground_albedo":
-                out[key] = jax.nn.sigmoid(jnp.asarray(_logit(p.array(key))) + shift)
-            else:  # pragma: no cover - every differentiable key is handled above
+            initial = p.array(key)
+            transform = parameter_registry.entry(key).fit_transform
+            if transform == "log":
+                out[key] = jnp.asarray(initial) * jnp.exp(shift)
+            elif transform == "tanh":
+                out[key] = PHASE_G_LIMIT * jnp.tanh(math.atanh(float(np.clip(initial / PHASE_G_LIMIT, -0.999999, 0.999999))) + shift)
+            elif transform == "logit":
+                out[key] = jax.nn.sigmoid(jnp.asarray(_logit(initial)) + shift)
+            else:  # pragma: no cover - the registry's transforms are all handled (checked at import)
                 raise AssertionError(key)
         if "mie_extinction_per_m" in self.touched_keys:
             scattering0 = p.array("mie_scattering_per_m")
@@ -378,13 +383,14 @@ class ParameterTransform:
         values = {key: np.atleast_1d(np.asarray(v)) for key, v in self.values(jnp.asarray(theta)).items()}
         for slot in self.slots:
             key = slot.parameter.key
-            if key == "ground_albedo":
+            described = parameter_registry.entry(key)
+            if described.fit_transform == "logit":
                 unit = values[key]
-            elif key == "mie_scattering_per_m":
-                unit = values[key] / np.maximum(values["mie_extinction_per_m"], 1e-300)
-            elif key == "mie_phase_g":
+            elif described.fit_transform == "fraction_of_bound":
+                unit = values[key] / np.maximum(values[described.at_most], 1e-300)
+            elif described.fit_transform == "tanh":
                 unit = 0.5 * (values[key] / PHASE_G_LIMIT + 1.0)
-            else:
+            else:  # log: no bound to sit on
                 continue
             for index in range(slot.size):
                 entry = slot.start + index

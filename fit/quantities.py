@@ -175,6 +175,28 @@ KEYS_OF_QUANTITY = {
 }
 
 
+
+def _quantity_map_errors() -> list[str]:
+    """Where the quantities fail to map onto the parameter registry (empty when they map).
+
+    Every quantity changes only kernel keys the fit can move (differentiable keys of
+    atmos_warp.parameter_registry), and a quantity named as a key has that key's unit.
+    """
+    from atmos_warp import parameter_registry
+
+    errors = [f"{name} has no kernel keys" for name in QUANTITIES if name not in KEYS_OF_QUANTITY]
+    for name, keys in KEYS_OF_QUANTITY.items():
+        errors += [f"{name} maps onto {key}, not a differentiable key" for key in keys
+                   if key not in parameter_registry.DIFFERENTIABLE_KEYS]
+        if name in parameter_registry.ENTRY_OF_KEY and QUANTITIES[name].unit != parameter_registry.entry(name).unit:
+            errors.append(f"{name} is in {QUANTITIES[name].unit}, the key in {parameter_registry.entry(name).unit}")
+    return errors
+
+
+if _quantity_map_errors():  # checked at import: a quantity onto a key the kernels lack fails here, not mid-fit
+    raise RuntimeError("fit.quantities: " + "; ".join(_quantity_map_errors()))
+
+
 def parse_free(names: str | Sequence[str]) -> tuple[str, ...]:
     """Check free-quantity names (a comma list or a sequence); OptionError naming a bad one."""
     if isinstance(names, str):
