@@ -207,7 +207,7 @@ def command_fit(args: argparse.Namespace) -> None:
 
 def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
     """The BFGS fit of kernel keys on `small` tables (fit/solve.py)."""
-    from fit.solve import evaluate_loss_and_gradient, fit_atmosphere
+    from fit.solve import FitOptions, evaluate_loss_and_gradient, fit_atmosphere
 
     sizes = args.table_size or "small"
     if args.evaluate:
@@ -222,8 +222,9 @@ def _fit_bfgs(args, samples, photos, initial, free, prior, relative) -> None:
         if not args.quiet:
             print(f"[atmos-warp] fit step {step}: loss {loss:.6g} ({seconds:.1f} s)", file=sys.stderr, flush=True)
 
-    result = fit_atmosphere(samples, initial, free, relative, sizes=sizes, orders=args.orders, max_steps=args.max_steps or 100,
-                            progress=progress, white_balance=args.white_balance, prior=prior)
+    options = FitOptions(relative=relative, white_balance=args.white_balance, sizes=sizes, orders=args.orders,
+                         max_steps=args.max_steps or 100, prior=prior)
+    result = fit_atmosphere(samples, initial, free, options, progress=progress)
     if result.undetermined:  # no answer to write: the data say nothing about these parameters
         print(f"atmos-warp fit: not determined: {', '.join(result.undetermined)} have no effect on the samples "
               "(the gradient and the Gauss-Newton matrix are zero for them); fix them (fewer --free) or give samples "

@@ -1,10 +1,11 @@
 """Fitting an atmosphere to sky samples: BFGS on the loss of fit/model.py, with honest reporting.
 
-`fit_atmosphere` minimises `SkyModel.loss` over the free parameters with optimistix's BFGS,
-stepped by hand (`solver.init` / `solver.step` / `solver.terminate`), so that every step is
-reported and checked. An accepted step costs one forward precomputation and one backward
-(tape) pass, a rejected one a forward only. Forward-mode AD does not exist through the Warp
-layer, so no least-squares solver (one backward pass per residual for its Jacobian) is used.
+`fit_atmosphere` minimises `SkyModel.loss` over the free parameters with optimistix's BFGS
+(its options: one `FitOptions`, documented there), stepped by hand (`solver.init` /
+`solver.step` / `solver.terminate`), so that every step is reported and checked. An accepted
+step costs one forward precomputation and one backward (tape) pass, a rejected one a forward
+only. Forward-mode AD does not exist through the Warp layer, so no least-squares solver (one
+backward pass per residual for its Jacobian) is used.
 
 **Two stages.** A precomputation on 'tiny' tables costs about 1/25 of one on 'small' ones
 (forward 0.03 s vs 0.7 s, backward 0.15-0.25 s vs 3.3 s on this machine), but their lookups
@@ -585,47 +586,93 @@ def _size_name(sizes) -> str:
     return sizes if isinstance(sizes, str) else "custom"
 
 
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """How the BFGS fit (`fit_atmosphere`) runs: every option of the engine, in one documented object.
+
+    Like an optimistix solver's fields: built once (validated on construction, OptionError in
+    one line), passed whole, copied with `dataclasses.replace`. The samples, the initial
+    atmosphere, the free parameters and the progress callback are the fit's arguments, not
+    options.
+
+    The model (fit/model.py's `SkyModel`):
+
+    * `relative`: an unknown exposure per group, solved in closed form (photos);
+      `white_balance` adds a gain per channel and group (needs `relative`);
+    * `sizes`, `orders`, `precision`: the tables of the answer; `model_wavelengths_nm` the
+      wavelengths an RGB fit models (default: the initial parameters');
+    * `robust_scale`: the soft-L1 scale of the log-ratio residuals (None: least squares);
+    * `prior`: None / 'none', or 'earth': a penalty, zero inside the ranges clear Earth skies
+      show and growing outside them, on the free scale heights, g and albedo
+      (fit/plausibility.py); the standard errors include its curvature where it is active.
+
+    The solver (module text):
+
+    * `max_steps`: BFGS steps of the final stage; `rtol`, `atol`: optimistix's Cauchy
+      criterion; `chi2_tolerance`: the Newton-decrement criterion; either one ends the final
+      stage as converged;
+    * `coarse_sizes` (None: no coarse rounds): the tables of the cheap output-corrected rounds
+      before; `coarse_max_steps`: BFGS steps per round;
+    * `std_error`, `std_error_tables` ('coarse' or 'final'): the standard errors (module text);
+      `threads`: cores for the backward passes (default: all this process may use).
+    """
+
+    relative: bool = False
+    white_balance: bool = False
+    sizes: Any = "small"
+    orders: int = 4
+    precision: str = "float32"
+    model_wavelengths_nm: Sequence[float] | None = None
+    robust_scale: float | None = DEFAULT_ROBUST_SCALE
+    prior: str | None = None
+    max_steps: int = 100
+    rtol: float = 1e-4
+    atol: float = 1e-4
+    chi2_tolerance: float = DEFAULT_CHI2_TOLERANCE
+    coarse_sizes: Any = "tiny"
+    coarse_max_steps: int = 200
+    std_error: bool = True
+    std_error_tables: str = "coarse"
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("max_steps", "coarse_max_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise OptionError(f"{name} = {value!r} must be a whole number >= 1")
+        for name in ("rtol", "atol"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise OptionError(f"{name} = {value!r} must be a finite number >= 0")
+        if self.std_error_tables not in ("coarse", "final"):
+            raise OptionError(f"std_error_tables = {self.std_error_tables!r}; valid values are 'coarse' and 'final'")
+        if not (isinstance(self.chi2_tolerance, (int, float)) and self.chi2_tolerance >= 0):
+            raise OptionError(f"chi2_tolerance = {self.chi2_tolerance!r} must be a number >= 0")
+
+    def sky_model(self, samples, initial: AtmosphereParameters, free, observations=None) -> SkyModel:
+        """The fit's model of `samples` (or of prepared `observations`) from `initial`, with these options."""
+        return SkyModel(
+            samples, initial, free, self.relative, white_balance=self.white_balance, sizes=self.sizes,
+            orders=self.orders, precision=self.precision, robust_scale=self.robust_scale,
+            model_wavelengths_nm=self.model_wavelengths_nm, observations=observations, prior=self.prior,
+        )
+
+
 def fit_atmosphere(
     samples,
     initial: AtmosphereParameters,
     free: Iterable[str] = DEFAULT_FREE,
-    relative: bool = False,
-    sizes="small",
-    orders: int = 4,
-    max_steps: int = 100,
-    rtol: float = 1e-4,
-    atol: float = 1e-4,
+    options: FitOptions | None = None,
     progress: ProgressCallback | None = None,
-    *,
-    coarse_sizes="tiny",
-    coarse_max_steps: int = 200,
-    white_balance: bool = False,
-    robust_scale: float | None = DEFAULT_ROBUST_SCALE,
-    precision: str = "float32",
-    model_wavelengths_nm: Sequence[float] | None = None,
-    std_error: bool = True,
-    std_error_tables: str = "coarse",
-    chi2_tolerance: float = DEFAULT_CHI2_TOLERANCE,
-    threads: int | None = None,
-    prior: str | None = None,
+    **option_values: Any,
 ) -> FitResult:
     """Fit the free parameters of `initial` to `samples` (module text); never raises for a fit that fails.
 
     * `free`: parameters-JSON keys, ``key[*]`` for one value per wavelength (fit/model.py);
-    * `relative=True`: an unknown exposure per group, solved in closed form (photos);
-      `white_balance=True` adds a gain per channel and group;
-    * `sizes`, `orders`, `precision`: the tables of the answer; `coarse_sizes` (None: no
-      coarse rounds) those of the cheap rounds before;
-    * `max_steps`: BFGS steps of the final stage; `coarse_max_steps`: per coarse round;
-      `rtol`, `atol`: optimistix's Cauchy criterion; `chi2_tolerance`: the Newton-decrement
-      criterion (module text); either one ends the final stage as converged;
+    * `options`: a `FitOptions` (default: its defaults); keyword arguments named as its fields
+      change those fields (``fit_atmosphere(samples, p, relative=True, sizes="tiny")``);
     * `progress(step, loss, seconds since the start)`: after every solver step of every stage
-      (coarse steps report the corrected coarse loss, final steps the loss on `sizes`);
-    * `std_error`, `std_error_tables` ('coarse' or 'final'): the standard errors (module text);
-      `threads`: cores for the backward passes (default: all this process may use);
-    * `prior`: None / 'none', or 'earth': a penalty, zero inside the ranges clear Earth skies
-      show and growing outside them, on the free scale heights, g and albedo
-      (fit/plausibility.py); the standard errors include its curvature where it is active.
+      (coarse steps report the corrected coarse loss, final steps the loss on `sizes`).
 
     A fit that does not converge, or meets a NaN, returns `converged=False` with the reason in
     `message` and the last good parameters; bad inputs (no usable samples, non-finite values, a
@@ -633,27 +680,16 @@ def fit_atmosphere(
     FitError / OptionError with a one-line message.
     """
     wall_start = time.perf_counter()
-    for name, value in (("max_steps", max_steps), ("coarse_max_steps", coarse_max_steps)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise OptionError(f"{name} = {value!r} must be a whole number >= 1")
-    for name, value in (("rtol", rtol), ("atol", atol)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise OptionError(f"{name} = {value!r} must be a finite number >= 0")
-    if std_error_tables not in ("coarse", "final"):
-        raise OptionError(f"std_error_tables = {std_error_tables!r}; valid values are 'coarse' and 'final'")
-    if not (isinstance(chi2_tolerance, (int, float)) and chi2_tolerance >= 0):
-        raise OptionError(f"chi2_tolerance = {chi2_tolerance!r} must be a number >= 0")
+    if options is not None and not isinstance(options, FitOptions):
+        raise TypeError(f"fit_atmosphere: options must be a FitOptions, not {options!r} (give relative=... by name)")
+    options = dataclasses.replace(options or FitOptions(), **option_values)
     observations = prepare_observations(samples)
     parsed = parse_free_parameters(free)
-    check_identifiable(parsed, relative, white_balance)
-    model = SkyModel(
-        None, initial, parsed, relative, white_balance=white_balance, sizes=sizes, orders=orders,
-        precision=precision, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
-        observations=observations, prior=prior,
-    )
+    check_identifiable(parsed, options.relative, options.white_balance)
+    model = options.sky_model(None, initial, parsed, observations)
     check_enough_values(samples, model.theta_size, model.relative, model.white_balance, [p.name for p in parsed])
-    use_coarse = coarse_sizes is not None and _size_name(coarse_sizes) != _size_name(sizes)
-    coarse = model.at_sizes(coarse_sizes) if use_coarse else None
+    use_coarse = options.coarse_sizes is not None and _size_name(options.coarse_sizes) != _size_name(options.sizes)
+    coarse = model.at_sizes(options.coarse_sizes) if use_coarse else None
     timings: dict[str, float] = {}
     history: list[float] = []
     history_stage: list[str] = []
@@ -684,7 +720,7 @@ def fit_atmosphere(
     hessian = np.zeros((model.theta_size, model.theta_size))
     if coarse is not None:  # (without rounds, the final stage's own matrix, at theta0 too, serves)
         tic = time.perf_counter()
-        matrix, _, _ = projected_information(model, theta0, coarse, threads, curvature=True, lean=True)
+        matrix, _, _ = projected_information(model, theta0, coarse, options.threads, curvature=True, lean=True)
         hessian = 2.0 * matrix / model.loss_normalisation
         timings["preconditioner_s"] = time.perf_counter() - tic
     theta_start = theta0
@@ -708,14 +744,14 @@ def fit_atmosphere(
             return coarse.loss_of_radiance(radiance) + coarse.prior_of_values(values)
 
         corrected_stage = _BFGSStage(
-            corrected_loss, max(rtol, COARSE_TOLERANCE), max(atol, COARSE_TOLERANCE),
-            f"corrected coarse ({_size_name(coarse_sizes)})", COARSE_STATIONARY_RTOL, _explainer(coarse),
+            corrected_loss, max(options.rtol, COARSE_TOLERANCE), max(options.atol, COARSE_TOLERANCE),
+            f"corrected coarse ({_size_name(options.coarse_sizes)})", COARSE_STATIONARY_RTOL, _explainer(coarse),
             residual_count, COARSE_CHI2_TOLERANCE, COARSE_MAX_REJECTIONS,
         )
         on_coarse_step = reporter("coarse")
         for _ in range(MAX_CORRECTION_ROUNDS):
             log_ratio = jnp.asarray(_log_radiance_ratio(model, coarse, theta_start))
-            round_result = corrected_stage.run(theta_start, log_ratio, hessian, coarse_max_steps, on_coarse_step)
+            round_result = corrected_stage.run(theta_start, log_ratio, hessian, options.coarse_max_steps, on_coarse_step)
             coarse_steps += round_result.steps
             if not np.all(np.isfinite(round_result.theta)):
                 break
@@ -730,7 +766,7 @@ def fit_atmosphere(
             if chi2_gain < CORRECTION_CHI2_GAIN:
                 break
         messages.append(
-            f"{corrections} rounds of BFGS on the output-corrected coarse ({_size_name(coarse_sizes)}) tables "
+            f"{corrections} rounds of BFGS on the output-corrected coarse ({_size_name(options.coarse_sizes)}) tables "
             f"({coarse_steps} steps) took the loss to {best_loss:.6g}"
         )
         timings["coarse_stage_s"] = time.perf_counter() - tic
@@ -741,7 +777,7 @@ def fit_atmosphere(
         curvature_information, probe_count = hessian * model.loss_normalisation / 2.0, 0
     else:
         tic = time.perf_counter()
-        curvature_information, probe_count, _ = projected_information(model, theta_start, coarse, threads, curvature=True)
+        curvature_information, probe_count, _ = projected_information(model, theta_start, coarse, options.threads, curvature=True)
         timings["final_preconditioner_s"] = time.perf_counter() - tic
     # (Preconditioning with BFGS's Hessian from the rounds instead was tried: no fewer steps.)
     certificate = hessian = 2.0 * curvature_information / model.loss_normalisation
@@ -751,15 +787,15 @@ def fit_atmosphere(
     # With a prior, the Gauss-Newton matrix of the data lacks the prior's curvature where the
     # prior holds a parameter at its range (measured: it then predicts a drop the line search
     # cannot find); BFGS's running estimate of the loss's Hessian contains it.
-    final_stage = _BFGSStage(lambda theta, extra: model.loss(theta), rtol, atol, f"final ({_size_name(sizes)})",
-                             STATIONARY_RTOL, _explainer(model), residual_count, chi2_tolerance, MAX_CONSECUTIVE_REJECTIONS,
+    final_stage = _BFGSStage(lambda theta, extra: model.loss(theta), options.rtol, options.atol, f"final ({_size_name(options.sizes)})",
+                             STATIONARY_RTOL, _explainer(model), residual_count, options.chi2_tolerance, MAX_CONSECUTIVE_REJECTIONS,
                              certify_with_preconditioner=model.prior == "none", pinned=model.transform.pinned_at_bounds)
     if undetermined:
         final = _StageResult(theta_start, float("nan"), 0, False,
                              f"not determined: {', '.join(undetermined)} have no effect on the data (the Gauss-Newton matrix "
                              "and the gradient are zero for them); the fit stopped before its final stage", [])
     else:
-        final = final_stage.run(theta_start, None, hessian, max_steps, reporter("final"), certificate)
+        final = final_stage.run(theta_start, None, hessian, options.max_steps, reporter("final"), certificate)
     timings["final_stage_s"] = time.perf_counter() - tic
     messages.append(final.message)
     theta = final.theta if np.all(np.isfinite(final.theta)) else theta_start
@@ -773,8 +809,8 @@ def fit_atmosphere(
 
     errors: dict[str, Any] = {p.name: None for p in parsed}
     sigma, method = float("nan"), "not computed (std_error=False)"
-    if std_error and final.converged:
-        jacobian_model = coarse if std_error_tables == "coarse" else None
+    if options.std_error and final.converged:
+        jacobian_model = coarse if options.std_error_tables == "coarse" else None
         # The final stage's Gauss-Newton matrix serves if the stage moved by less than about 5
         # standard errors (chi^2 distance < 25), over which J changes by far less than the
         # projection's own approximation; else new passes at the optimum.
@@ -783,9 +819,9 @@ def fit_atmosphere(
         known = None
         if jacobian_model is coarse and moved_chi2 < REUSE_CHI2_DISTANCE:
             known = (curvature_information, probe_count, f"at the start of the final stage (chi^2 distance {moved_chi2:.2g} from the optimum)")
-        errors, sigma, seconds, method = _standard_errors(model, theta, jacobian_model, threads, known)
+        errors, sigma, seconds, method = _standard_errors(model, theta, jacobian_model, options.threads, known)
         timings["std_error_s"] = seconds
-    elif std_error:
+    elif options.std_error:
         method = "not computed: the fit did not converge"
 
     forward = model.warp.forward_seconds
@@ -821,9 +857,9 @@ def fit_atmosphere(
         initial_values=model.transform.free_values(model.initial),
         relative=model.relative,
         white_balance=model.white_balance,
-        sizes=_size_name(sizes),
-        coarse_sizes=_size_name(coarse_sizes) if coarse is not None else None,
-        orders=orders,
+        sizes=_size_name(options.sizes),
+        coarse_sizes=_size_name(options.coarse_sizes) if coarse is not None else None,
+        orders=options.orders,
         coarse_steps=coarse_steps,
         correction_round_losses=correction_losses,
         history_stage=history_stage,
@@ -889,11 +925,9 @@ def loss_definition(model: SkyModel) -> str:
 
 
 def _model_for_evaluation(samples, parameters, free, relative, sizes, orders, precision, white_balance, robust_scale, model_wavelengths_nm, prior=None) -> SkyModel:
-    return SkyModel(
-        samples, parameters, parse_free_parameters(free), relative, white_balance=white_balance, sizes=sizes,
-        orders=orders, precision=precision, robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm,
-        prior=prior,
-    )
+    options = FitOptions(relative=relative, white_balance=white_balance, sizes=sizes, orders=orders, precision=precision,
+                         robust_scale=robust_scale, model_wavelengths_nm=model_wavelengths_nm, prior=prior)
+    return options.sky_model(samples, parameters, parse_free_parameters(free))
 
 
 def evaluate_loss_and_gradient(
