@@ -268,7 +268,8 @@ def test_the_fit_quantities_map_only_onto_registry_keys(monkeypatch):
 ALLOWED_KEY_LISTS = {
     ("fit/model.py", "DEFAULT_FREE"): "the BFGS fit's default free set: a choice of the fit",
     ("fit/plausibility.py", "PRIOR_SCALES"): "the 'earth' prior of the BFGS fit: which keys it holds, and how hard",
-    ("fit/plausibility.py", "plausibility"): "the keys the report judges against Earth's ranges (those of the prior)",
+    ("fit/plausibility.py", "plausibility"): "the report's choice of what to judge against Earth's ranges (the prior's keys, "
+                                             "and the keys behind the derived aerosol optical depth)",
     ("fit/quantities.py", "KEYS_OF_QUANTITY"): "the keys each quantity changes: the quantities' map (checked against the registry at import)",
     ("atmos_warp/tables.py", "_EXTINCTION_KEYS"): "the physics of one bound: the coefficients that make up the extinction",
 }

@@ -28,7 +28,7 @@ def per_wavelength(strategy):
     return st.lists(strategy, min_size=3, max_size=3)
 
 
-# Everything the parameter ranges accept (parameters._RANGES), sampled where it matters: on a log
+# Everything the parameter ranges accept (the registry's valid ranges), sampled where it matters: on a log
 # scale for coefficients and lengths, so that thin, Earth-like and opaque atmospheres all occur.
 in_range_atmospheres = st.fixed_dictionaries(
     {
