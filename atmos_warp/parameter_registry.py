@@ -40,6 +40,12 @@ per-wavelength key to other wavelengths: ``power_law`` (linear in log-log, extra
 the end segment's slope: exact for Rayleigh's lambda^-4), ``linear`` (held constant beyond the
 ends), ``linear_fraction_of_bound`` (the fraction value / bound linearly, times the bound at the
 new wavelengths).
+
+Adding a key: its entry here; its field in `AtmosphereParameters` (in the same place: checked at
+import); where the kernels read it, a constant in `kernels/precision.py` (`kernel_index(key)`)
+and the kernels' use of it, adjoints included. The JSON, the validation, the packing, the
+gradients' keys, the fit's `--free` names and transforms follow from the entry;
+tests/test_parameter_registry.py checks the kernels' constants against it.
 """
 
 from __future__ import annotations

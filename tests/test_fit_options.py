@@ -1,4 +1,8 @@
-"""The BFGS fit's options as one object (fit/solve.py's FitOptions): validated once, the same fit either way."""
+"""The BFGS fit's options as one object (fit/solve.py's FitOptions): validated once, the same fit either way.
+
+A whole fit from a FitOptions runs in tests/test_fit_cli.py (the CLI builds one) and with
+keywords in tests/test_fit.py; here, that both reach the model with the same options.
+"""
 
 import dataclasses
 
@@ -65,14 +69,6 @@ def test_keywords_and_an_options_object_reach_the_model_alike(monkeypatch):
             call()
     assert built[0] == built[1] == options
     assert built[2] == dataclasses.replace(options, max_steps=1)
-
-
-def test_a_fit_runs_from_an_options_object():
-    options = FitOptions(relative=True, sizes="tiny", coarse_sizes=None, max_steps=1, std_error=False)
-    result = fit_atmosphere(tiny_samples(), earth(), ("mie_phase_g",), options)
-    assert result.steps == 1 and not result.converged
-    assert result.loss_final <= result.loss_initial
-    assert (result.relative, result.sizes, result.coarse_sizes) == (True, "tiny", None)
 
 
 def test_options_are_given_whole_or_by_name():
