@@ -1,18 +1,28 @@
-"""Both cores for the precompute and its adjoint: a worker process computing half of the r rows.
+"""Every core for the precompute and its adjoint: the r rows split over N processes.
 
 Warp's CPU backend runs a kernel on one core, and launches from two Python threads serialize.
 Processes do run in parallel, so every array (and every gradient array) lives in POSIX shared
-memory, mapped by the main process and one worker process alike (`wp.array(..., copy=False)`
-aliases the mapping). The expensive 4D kernels take an `r_offset`; a split launch gives rows
-[0, R/2) to the main process and [R/2, R) to the worker, which writes its texels straight into
-the shared output. Forward results are bit-identical to a single-process run (same kernels,
-same inputs, disjoint outputs; tested).
+memory, mapped by the main process and the N - 1 worker processes alike (`wp.array(...,
+copy=False)` aliases the mapping). The expensive 4D kernels take an `r_offset`; a split launch
+gives each process an even share of the R rows (`row_bounds`: R // N or R // N + 1 rows,
+the first share to the main process), and every process writes its texels straight into the
+shared output. Forward results are bit-identical to a single-process run (same kernels, same
+inputs, disjoint outputs; tested).
 
 Adjoint kernels (Warp's, launched with adjoint=True, and our hand-written ones) also *add* into
 arrays that any row may touch (a table texel is read by many texels). Those arguments are
-`accumulated`: the worker adds into a zeroed scratch array of its own, which the main process
-adds into the real one afterwards, so no two processes write the same memory. The tape stays
-in the main process; the launches it records call back into the splitter.
+`accumulated`: each worker adds into a zeroed scratch array of its own, so no two processes
+write the same memory, and the scratch arrays are then summed into the real one. The sum is
+split too: the N processes each add up (and zero again, for the next launch) one N-th of the
+elements of every scratch array, so its wall time stays that of adding N - 1 arrays of 1/N the
+size, about one array's worth, whatever N (small arrays, where the messages would cost more,
+are summed by the main process). Every element is summed in the same order (the real array,
+then worker 1, 2, ...), whatever the split. The tape stays in the main process; the launches it
+records call back into the splitter.
+
+A worker that dies (killed, out of memory) closes its pipe: the next message to it or from it
+raises `WorkerProcessDied`, the other workers are stopped and the splitter refuses further
+launches; the caller unlinks the shared memory as for any other error.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ import atexit
 import itertools
 import os
 import pickle
+import signal
 import subprocess
 import sys
 from multiprocessing import resource_tracker, shared_memory
@@ -170,15 +181,20 @@ def _worker_main(connection) -> None:
             break
         if message is None:
             break
-        module_name, kernel_name, dim, arguments, adjoint_arguments = message
         try:
-            kernel = getattr(getattr(kernels, module_name), kernel_name)
-            inputs = [decode(a) for a in arguments]
-            if adjoint_arguments is None:
-                wp.launch(kernel, dim=dim, inputs=inputs, device="cpu")
+            if message[0] == "sum":  # one part of the sum of the scratch arrays (RowSplitter._sum_scratch)
+                _, pairs, part, parts = message
+                for original, scratches in pairs:
+                    _add_and_zero_part(decode(original).numpy(), [decode(scratch).numpy() for scratch in scratches], part, parts)
             else:
-                adj_inputs = [decode(a) for a in adjoint_arguments]
-                wp.launch(kernel, dim=dim, inputs=inputs, adj_inputs=adj_inputs, adjoint=True, device="cpu")
+                _, module_name, kernel_name, dim, arguments, adjoint_arguments = message
+                kernel = getattr(getattr(kernels, module_name), kernel_name)
+                inputs = [decode(a) for a in arguments]
+                if adjoint_arguments is None:
+                    wp.launch(kernel, dim=dim, inputs=inputs, device="cpu")
+                else:
+                    adj_inputs = [decode(a) for a in adjoint_arguments]
+                    wp.launch(kernel, dim=dim, inputs=inputs, adj_inputs=adj_inputs, adjoint=True, device="cpu")
             connection.send(None)
         except Exception as error:  # report, do not hang the main process
             connection.send(repr(error))
@@ -194,24 +210,113 @@ def _serve_on_standard_streams() -> None:
     _worker_main(_PipeConnection(sys.stdin.buffer, protocol_out))
 
 
-class RowSplitter:
-    """Runs the second half of the r rows of split launches in a worker process."""
+class WorkerProcessDied(RuntimeError):
+    """A worker process ended in the middle of a precompute (killed, out of memory, crashed)."""
 
-    def __init__(self, shared: SharedArrays) -> None:
+
+def row_bounds(rows: int, processes: int) -> list[int]:
+    """Process i computes rows [bounds[i], bounds[i + 1]): shares of R // N or R // N + 1 rows."""
+    return [rows * i // processes for i in range(processes + 1)]
+
+
+#: Below this many elements in all, the main process sums the scratch arrays alone.
+_SPLIT_SUM_MIN_ELEMENTS = 1 << 16
+
+
+def _add_and_zero_part(original: np.ndarray, scratches: list[np.ndarray], part: int, parts: int) -> None:
+    """original += every scratch array, on elements [part / parts, (part + 1) / parts) of them; zero those of the scratch."""
+    flat = original.reshape(-1)
+    low, high = flat.size * part // parts, flat.size * (part + 1) // parts
+    for scratch in scratches:
+        scratch_flat = scratch.reshape(-1)
+        flat[low:high] += scratch_flat[low:high]
+        scratch_flat[low:high] = 0
+
+
+def _describe_signal(status: int | None) -> str:
+    if status is None:
+        return "ended"
+    if status < 0:
+        try:
+            return f"was killed by {signal.Signals(-status).name}"
+        except ValueError:
+            return f"was killed by signal {-status}"
+    return f"exited with status {status}"
+
+
+class _Worker:
+    """One worker process (`python -m atmos_warp.parallel`), its pipe and its scratch arrays."""
+
+    def __init__(self, env: dict) -> None:
         # A plain subprocess (not multiprocessing's spawn, which re-runs the caller's script).
-        self.shared = shared
-        package_parent = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_parent, env.get("PYTHONPATH")]))
         # Started with the stopping signals blocked, so that one reaching the process group while it
         # starts cannot kill it before it ignores them (they wait in ours, and arrive just after).
         with stopping_signals_blocked():
-            self._process = subprocess.Popen(
+            self.process = subprocess.Popen(
                 [sys.executable, "-m", "atmos_warp.parallel"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
             )
-        self._connection = _PipeConnection(self._process.stdout, self._process.stdin)
-        self._scratch: dict[tuple, wp.array] = {}
-        self._broken = ""  # the kernel an interruption stopped, if any
+        self.connection = _PipeConnection(self.process.stdout, self.process.stdin)
+        self.scratch: dict[tuple, wp.array] = {}
+
+    def died(self, kernel_name: str) -> WorkerProcessDied:
+        try:
+            status = self.process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            status = None
+        return WorkerProcessDied(
+            f"worker process {self.process.pid} {_describe_signal(status)} during {kernel_name}; the precompute was stopped"
+        )
+
+    def send(self, message, kernel_name: str) -> None:
+        try:
+            self.connection.send(message)
+        except (BrokenPipeError, OSError):
+            raise self.died(kernel_name) from None
+
+    def receive(self, kernel_name: str):
+        try:
+            return self.connection.recv()
+        except (EOFError, OSError, pickle.UnpicklingError):
+            raise self.died(kernel_name) from None
+
+    def stop(self, kill: bool) -> None:
+        if self.process.poll() is None:
+            try:
+                if kill:
+                    raise OSError("killed")
+                self.connection.send(None)
+                self.process.wait(timeout=10)
+            except (BrokenPipeError, OSError, subprocess.TimeoutExpired):
+                self.process.kill()
+                self.process.wait()
+        for stream in (self.process.stdin, self.process.stdout):
+            try:
+                stream.close()
+            except OSError:
+                pass
+
+
+class RowSplitter:
+    """Runs split launches over this process and `processes - 1` worker processes (module text)."""
+
+    def __init__(self, shared: SharedArrays, processes: int = 2) -> None:
+        self.shared = shared
+        self.processes = int(processes)
+        package_parent = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_parent, env.get("PYTHONPATH")]))
+        self._workers: list[_Worker] = []
+        try:
+            for _ in range(self.processes - 1):
+                self._workers.append(_Worker(env))
+        except BaseException:
+            self.close()
+            raise
+        self._broken = ""  # the kernel an interruption or a dead worker stopped, if any
+
+    @property
+    def worker_processes(self) -> list[subprocess.Popen]:
+        return [worker.process for worker in self._workers]
 
     def launch(
         self,
@@ -231,23 +336,28 @@ class RowSplitter:
         `adj_accumulated` indexes the adjoint arrays it adds into.
         """
         raise_if_stopped()  # a stopping signal swallowed (atmos_warp.interrupts): stop here
-        rows = dim[0]
-        half = rows // 2
-        worker_dim = (rows - half,) + tuple(dim[1:])
-        pairs: list[tuple[wp.array, wp.array]] = []
-        worker_inputs = self._with_scratch("input", inputs, accumulated, pairs)
-        arguments = [self.shared.describe(value) for value in worker_inputs] + [("int", half)]
-        adjoint_arguments = None
-        if adj_inputs is not None:
-            worker_adj = self._with_scratch("adjoint", adj_inputs, adj_accumulated, pairs)
-            adjoint_arguments = [self.shared.describe(value) for value in worker_adj] + [("none",)]
         if self._broken:
-            raise RuntimeError(f"the worker process was stopped by an earlier interruption ({self._broken}); "
+            raise RuntimeError(f"the worker processes were stopped by an earlier interruption ({self._broken}); "
                                "start a new precomputation")
-        self._connection.send((module_name, kernel_name, worker_dim, arguments, adjoint_arguments))
+        bounds = row_bounds(dim[0], self.processes)
+        # (original array, the scratch arrays of the workers that add into it), in worker order
+        sums: dict[tuple, tuple[wp.array, list[wp.array]]] = {}
+        busy: list[_Worker] = []
         try:
-            if half:
-                main_dim = (half,) + tuple(dim[1:])
+            for worker, low, high in zip(self._workers, bounds[1:-1], bounds[2:]):
+                if high == low:
+                    continue
+                worker_dim = (high - low,) + tuple(dim[1:])
+                worker_inputs = self._with_scratch(worker, "input", inputs, accumulated, sums)
+                arguments = [self.shared.describe(value) for value in worker_inputs] + [("int", low)]
+                adjoint_arguments = None
+                if adj_inputs is not None:
+                    worker_adj = self._with_scratch(worker, "adjoint", adj_inputs, adj_accumulated, sums)
+                    adjoint_arguments = [self.shared.describe(value) for value in worker_adj] + [("none",)]
+                worker.send(("launch", module_name, kernel_name, worker_dim, arguments, adjoint_arguments), kernel_name)
+                busy.append(worker)
+            if bounds[1]:
+                main_dim = (bounds[1],) + tuple(dim[1:])
                 if adj_inputs is None:
                     wp.launch(kernel, dim=main_dim, inputs=[*inputs, 0], device="cpu", record_tape=False)
                 else:
@@ -255,42 +365,55 @@ class RowSplitter:
                         kernel, dim=main_dim, inputs=[*inputs, 0], adj_inputs=[*adj_inputs, None], adjoint=True,
                         device="cpu", record_tape=False,
                     )
-            error = self._connection.recv()
-        except EOFError:
-            raise RuntimeError(f"worker process died in {kernel_name} (exit status {self._process.wait()})") from None
+            errors = [worker.receive(kernel_name) for worker in busy]
+            failed = next((error for error in errors if error is not None), None)
+            if failed is not None:
+                raise RuntimeError(f"worker process failed in {kernel_name}: {failed}")
+            if sums:
+                self._sum_scratch(list(sums.values()), kernel_name)
         except BaseException:
-            # Interrupted (Ctrl-C) with the worker's reply unread: its protocol is out of step and
-            # its rows half written. Stop it; later launches refuse instead of mixing results.
+            # Interrupted (Ctrl-C), a worker dead or failed: replies are unread, rows half written,
+            # scratch arrays not summed. Stop the workers; later launches refuse instead of mixing results.
             self._broken = kernel_name
-            self._process.kill()
+            self.close(kill=True)
             raise
-        if error is not None:
-            raise RuntimeError(f"worker process failed in {kernel_name}: {error}")
-        for original, scratch in pairs:
-            original.numpy()[...] += scratch.numpy()  # CPU arrays: numpy() views, no copy
 
-    def _with_scratch(self, role: str, values: list, indices: tuple[int, ...], pairs: list) -> list:
-        """`values` with the arrays at `indices` replaced by zeroed scratch arrays (cached by shape)."""
+    def _with_scratch(self, worker: _Worker, role: str, values: list, indices: tuple[int, ...], sums: dict) -> list:
+        """`values` with the arrays at `indices` replaced by the worker's scratch arrays (zero; cached by shape)."""
         values = list(values)
         for index in indices:
             original = values[index]
             key = (role, index, tuple(original.shape), original.dtype)
-            scratch = self._scratch.get(key)
-            if scratch is None:
-                scratch = self._scratch[key] = self.shared.array(None, original.shape, original.dtype)
-            else:
-                scratch.zero_()
+            scratch = worker.scratch.get(key)
+            if scratch is None:  # made zeroed; the sum zeroes it again after each use
+                scratch = worker.scratch[key] = self.shared.array(None, original.shape, original.dtype)
             values[index] = scratch
-            pairs.append((original, scratch))
+            sums.setdefault((role, index), (original, []))[1].append(scratch)
         return values
 
-    def close(self) -> None:
-        if self._process.poll() is None:
-            try:
-                self._connection.send(None)
-                self._process.wait(timeout=10)
-            except (BrokenPipeError, OSError, subprocess.TimeoutExpired):
-                self._process.kill()
+    def _sum_scratch(self, sums: list[tuple[wp.array, list[wp.array]]], kernel_name: str) -> None:
+        """original += its scratch arrays, for every pair, and the scratch arrays zeroed (split over the processes)."""
+        elements = sum(original.size * len(scratches) for original, scratches in sums)
+        parts = self.processes if elements >= _SPLIT_SUM_MIN_ELEMENTS else 1
+        if parts > 1:
+            described = [
+                (self.shared.describe(original), [self.shared.describe(scratch) for scratch in scratches])
+                for original, scratches in sums
+            ]
+            for part, worker in enumerate(self._workers, start=1):
+                worker.send(("sum", described, part, parts), kernel_name)
+        for original, scratches in sums:  # CPU arrays: numpy() views, no copy
+            _add_and_zero_part(original.numpy(), [scratch.numpy() for scratch in scratches], 0, parts)
+        if parts > 1:
+            errors = [worker.receive(kernel_name) for worker in self._workers]
+            failed = next((error for error in errors if error is not None), None)
+            if failed is not None:
+                raise RuntimeError(f"worker process failed summing the adjoints of {kernel_name}: {failed}")
+
+    def close(self, kill: bool = False) -> None:
+        """Stop the workers: asked to end (kill: killed at once, as after an interruption)."""
+        for worker in self._workers:
+            worker.stop(kill or bool(self._broken))
 
 
 if __name__ == "__main__":

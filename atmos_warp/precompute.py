@@ -16,8 +16,9 @@ Each stage writes a new array (no array is written twice), so the tape can repla
 of every launch; the gradient of anything computed from the tables with respect to every
 parameter comes from one backward pass. The three heavy 4D stages (single scattering, density,
 ray integral) put hand-written adjoints on the tape (`kernels/*_adjoint.py`, 2-3x faster than
-Warp's replay of their loops); the others keep Warp's. With two processes the forward launches
-of the 4D stages and their adjoints are split by r rows (`atmos_warp.parallel`).
+Warp's replay of their loops); the others keep Warp's. With several processes (`workers`, by
+default one per core for large tables: atmos_warp/resources.py) the forward launches of the 4D
+stages and their adjoints are split by r rows (`atmos_warp.parallel`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from .errors import OptionError
 from .parallel import RowSplitter, SharedArrays
 from .parameters import AtmosphereParameters
 from .reference import density_sphere_of_rows
+from .resources import requested_workers, worker_processes
 from .tables import MAX_ORDERS, AtmosphereTables, TableSizes, table_sizes
 
 #: parameters key -> row of the per-group `spectral` array
@@ -85,7 +87,7 @@ class AtmospherePrecomputation:
     Use `precompute_tables` for plain tables; use this class directly (requires_grad=True) for
     gradients: run(), then `sky_radiance(...)` inside the same recording, then `gradients(...)`
     as often as needed, then `close()` (or use it as a context manager), which stops the worker
-    process a large differentiable precompute keeps for its backward passes.
+    processes a large differentiable precompute keeps for its backward passes.
     """
 
     def __init__(
@@ -126,21 +128,16 @@ class AtmospherePrecomputation:
         self._build_inputs()
 
     def _choose_workers(self, workers: int | None) -> int:
-        """Two processes for large precomputes (float32, with or without the tape); one otherwise."""
+        """The processes of `resources.worker_processes` (float32 only: the workers load those
+        kernels); one where /dev/shm cannot hold the arrays of a default choice."""
         if self.precision != "float32":
             return 1
-        if workers is None:
-            configured = os.environ.get("ATMOS_WARP_WORKERS")
-            if configured:
-                workers = int(configured)
-            else:
-                large = self.sizes.scattering_texels >= 200_000
-                workers = 2 if large and (os.cpu_count() or 1) >= 2 and self._shared_memory_suffices() else 1
-        if workers not in (1, 2):
-            raise OptionError(f"workers = {workers!r}: valid values are 1 and 2")
-        return workers
+        count = worker_processes(self.sizes, workers)
+        if workers is None and requested_workers() is None and count > 1 and not self._shared_memory_suffices(count):
+            return 1
+        return count
 
-    def _shared_memory_suffices(self) -> bool:
+    def _shared_memory_suffices(self, processes: int) -> bool:
         """Whether /dev/shm can hold every table (and gradient) of this run, with room to spare.
 
         Containers often mount a small /dev/shm (Docker: 64 MB), where running out would kill
@@ -151,9 +148,11 @@ class AtmospherePrecomputation:
         except OSError:
             return False
         groups = math.ceil(self.parameters.n_wavelengths / 3)
-        tables_per_group = 2 + 3 * max(self.orders - 1, 0) + 2  # single R, M; per order J, L_n, sum; scratch
+        tables_per_group = 2 + 3 * max(self.orders - 1, 0)  # single R, M; per order J, L_n, sum
         texel_bytes = self.sizes.scattering_texels * 3 * 4
-        needed = groups * tables_per_group * texel_bytes * (2 if self.requires_grad else 1)
+        needed = groups * tables_per_group * texel_bytes
+        if self.requires_grad:  # the gradients, and each worker's scratch arrays (about 3 tables)
+            needed = 2 * needed + (processes - 1) * 3 * texel_bytes
         return stats.f_bavail * stats.f_frsize >= 1.5 * needed
 
     # ------------------------------------------------------------------ inputs
@@ -241,7 +240,7 @@ class AtmospherePrecomputation:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
     def _launch_split(self, module_name: str, kernel_name: str, dim, inputs, accumulated=(), adj_inputs=None, adj_accumulated=()) -> None:
-        """Launch a kernel whose last argument is r_offset, over both processes if there are two.
+        """Launch a kernel whose last argument is r_offset, over all the processes if there are several.
 
         Never recorded on the tape (the callers record adjoints themselves). `accumulated` and
         the adjoint arguments are those of RowSplitter.launch.
@@ -317,10 +316,11 @@ class AtmospherePrecomputation:
         """All stages; with requires_grad they are recorded for `gradients` (call `close` after)."""
         if self._shared is not None:
             start = time.perf_counter()
-            self._splitter = RowSplitter(self._shared)
-            # Dropped without close(): the worker and the shared memory go with the object.
+            self._splitter = RowSplitter(self._shared, self.workers)
+            # Dropped without close(): the workers and the shared memory go with the object.
             self._finalizer = weakref.finalize(self, _stop_worker, self._splitter, self._shared)
-            self.progress(f"worker process started ({time.perf_counter() - start:.2f} s): 2 cores")
+            self.progress(f"{self.workers - 1} worker process{'es' if self.workers > 2 else ''} started "
+                          f"({time.perf_counter() - start:.2f} s): {self.workers} processes")
         try:
             if self.tape is not None:
                 with self.tape:
@@ -335,7 +335,7 @@ class AtmospherePrecomputation:
         return self
 
     def close(self) -> None:
-        """Stop the worker process and unlink the shared memory (the arrays stay readable)."""
+        """Stop the worker processes and unlink the shared memory (the arrays stay readable)."""
         if self._finalizer is not None:
             self._finalizer.detach()
             self._finalizer = None

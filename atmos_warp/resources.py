@@ -13,7 +13,8 @@ the end (the tape holds them; without it the shared-memory worker maps them). Py
 around them (gathering, the saved npz) and the allocator's slack double that in practice: the
 peak memory of BENCHMARKS.md (610 MB for Bruneton's size at 3 wavelengths, 5128 MB at 47,
 i.e. 301 MB per extra group of three) is 2.2 times the arrays' sum, the factor used here. A
-taped run (a fit) holds a gradient beside every array: twice that. The 300 MB of the process
+taped run (a fit) holds a gradient beside every array: twice that, and each worker process a
+scratch copy of the arrays its adjoints add into. The 300 MB of the process
 itself (Python, Warp, NumPy) come on top.
 
 **The time estimate** is the cost of the three 4D stages measured at Bruneton's size on 2 cores
@@ -23,6 +24,12 @@ one group), scaled by texels, samples, orders and groups, and by 2 / processes, 
 costs measured at 'small' size (kernel loading, the 2D tables and launches per group): a rough
 figure (within 20 % of the benchmarks at Bruneton's size, a factor 1.5 at 'small') to say
 whether a run takes seconds or hours.
+
+**How many processes** (`worker_processes`): the r rows of the 4D stages are split over this
+process and worker processes (atmos_warp/parallel.py). The count asked for (`--workers`, once
+per command through `use_workers`, or $ATMOS_WARP_WORKERS), else one per usable core for tables
+of at least `SPLIT_MIN_TEXELS` scattering texels (below, starting a worker, about 1 s, costs
+more than it saves) and one otherwise; never more processes than r rows (each gets one or more).
 
 **What the machine has**: the smallest of MemAvailable (/proc/meminfo; os.sysconf where it is
 missing), the cgroup limit minus the cgroup's usage (containers, batch schedulers), and the
@@ -34,8 +41,12 @@ from __future__ import annotations
 import math
 import os
 import resource
+import sys
 from pathlib import Path
 
+import numpy as np
+
+from .errors import OptionError
 from .tables import TableSizes
 
 #: Bytes per texel of one vec3 float32 working array of a precomputation.
@@ -57,6 +68,58 @@ _STARTUP_S = 1.0
 _FIXED_S_PER_GROUP = 2.0
 
 
+#: Fewer scattering texels than this: one process by default (module text).
+SPLIT_MIN_TEXELS = 200_000
+#: The most processes a precompute can use: one r row each, and tables have at most 256 rows.
+MAX_WORKERS = 256
+#: Where the worker count of the whole process comes from when `use_workers` was not called.
+WORKERS_VARIABLE = "ATMOS_WARP_WORKERS"
+_workers_in_use: list[int] = []
+
+
+def check_worker_count(count, source: str = "--workers") -> int:
+    """`count` (an int, or its text) in [1, MAX_WORKERS], else an OptionError naming `source` and the range."""
+    if isinstance(count, str) and count.strip().isdigit():
+        count = int(count)
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 1 <= count <= MAX_WORKERS:
+        raise OptionError(f"{source} {count!r} is out of range; valid range is [1, {MAX_WORKERS}] processes")
+    return int(count)
+
+
+def use_workers(count: int | None) -> None:
+    """Every precompute of this process uses `count` processes (None: the default again).
+
+    The commands call it once with --workers; a count above the usable cores is allowed (the
+    processes then share the cores) and said once, here.
+    """
+    _workers_in_use.clear()
+    if count is None:
+        return
+    count = check_worker_count(count)
+    cores = usable_cores()
+    if count > cores:
+        print(f"[atmos-warp] warning: --workers {count} is more than the {cores} cores here; "
+              "the processes will share them (no faster than one per core)", file=sys.stderr, flush=True)
+    _workers_in_use.append(count)
+
+
+def requested_workers() -> int | None:
+    """The count `use_workers` set, else $ATMOS_WARP_WORKERS, else None (the default applies)."""
+    if _workers_in_use:
+        return _workers_in_use[0]
+    configured = os.environ.get(WORKERS_VARIABLE)
+    return check_worker_count(configured, WORKERS_VARIABLE) if configured else None
+
+
+def worker_processes(sizes: TableSizes, requested: int | None = None) -> int:
+    """How many processes precompute tables of `sizes`: `requested`, else `requested_workers()`,
+    else the default (module text); at most one per r row."""
+    count = requested or requested_workers()
+    if count is None:
+        count = usable_cores() if sizes.scattering_texels >= SPLIT_MIN_TEXELS else 1
+    return max(1, min(check_worker_count(count, "workers"), sizes.scattering_r))
+
+
 def wavelength_groups(n_wavelengths: int) -> int:
     """The kernels work on three wavelengths at a time (vec3): this many groups."""
     return max(1, math.ceil(n_wavelengths / 3))
@@ -73,7 +136,9 @@ def table_memory_bytes(sizes: TableSizes, n_wavelengths: int, orders: int, requi
     per_group = scattering + small
     working = wavelength_groups(n_wavelengths) * per_group + view_phases
     if requires_grad:
-        working *= 2
+        # A gradient beside every array, and each worker's scratch for the adjoints' sums
+        # (atmos_warp/parallel.py): about three scattering-size arrays per worker.
+        working = 2 * working + (worker_processes(sizes) - 1) * 3 * sizes.scattering_texels * _VEC3_FLOAT32_BYTES
     return int(PROCESS_BASE_BYTES + _ALLOCATION_OVERHEAD * working)
 
 
@@ -83,9 +148,8 @@ def table_seconds(sizes: TableSizes, n_wavelengths: int, orders: int, cores: int
     per_texel = _SINGLE_S_PER_TEXEL_INTERVAL * sizes.single_scattering_intervals + max(orders - 1, 0) * (
         _DENSITY_S_PER_TEXEL_DIRECTION * directions + _MULTIPLE_S_PER_TEXEL_INTERVAL * sizes.multiple_scattering_intervals
     )
-    cores = cores or usable_cores()
-    # Below 200 000 texels one process does the work (atmos_warp/precompute.py), else two.
-    processes = 1 if sizes.scattering_texels < 200_000 else max(1, min(cores, 2))
+    # The processes of `worker_processes`, no faster than one per core.
+    processes = min(worker_processes(sizes), cores or usable_cores())
     groups = wavelength_groups(n_wavelengths)
     work = sizes.scattering_texels * groups * per_texel * _MEASURED_CORES / processes
     return _STARTUP_S + groups * _FIXED_S_PER_GROUP + work
