@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from atmos_warp.errors import AtmosWarpError, OptionError
+from atmos_warp.errors import AtmosWarpError, OptionError, WorkerProcessDied
+from atmos_warp.resources import use_workers
 from atmos_warp.spectrum import check_colour_wavelengths
 from atmos_warp.tables import check_integration_accuracy
 from atmos_warp.interrupts import exit_status, handle_stopping_signals, raise_if_stopped, signal_name, stopping_signal_behind
@@ -36,6 +37,8 @@ from .options import (
 from .outputs import check_paths, output_path
 
 EXIT_USER_ERROR = 2
+#: The work failed for a reason outside the user's input (a worker process killed).
+EXIT_FAILED = 1
 
 
 # ------------------------------------------------------------------------------ commands
@@ -158,11 +161,15 @@ def main(argv: list[str] | None = None) -> int:
         return int(stop.code or 0)
     command = f"atmos-warp {args.command}"
     try:
+        use_workers(getattr(args, "workers", None))  # --workers of a command that precomputes
         args.handler(args)
         raise_if_stopped()  # a signal whose exception a library swallowed
     except AtmosWarpError as error:
         print(f"{command}: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except WorkerProcessDied as error:
+        print(f"{command}: error: {error}; no partial output was left; run it again", file=sys.stderr)
+        return EXIT_FAILED
     except MemoryError:
         print(f"{command}: error: out of memory; give smaller sizes (--size, --table-size) "
               "or fewer wavelengths; no partial output was left", file=sys.stderr)

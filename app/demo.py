@@ -299,6 +299,7 @@ def command_demo(args: argparse.Namespace) -> None:
 
 
 def add_subcommands(commands) -> None:
+    from .options import add_workers_option
     from .outputs import output_path
 
     p = commands.add_parser("demo", help="the whole product on the bundled sunset photo: mask, fit, tables, pictures, report")
@@ -306,4 +307,5 @@ def add_subcommands(commands) -> None:
     p.add_argument("--photo", type=Path, default=BUNDLED_PHOTO, help="an equirectangular sky photo (default: the bundled one)")
     p.add_argument("--table-size", default="bruneton", help="table sizes of the pictures (default bruneton)")
     p.add_argument("--fit-size", default="small", help="table sizes during the fit (default small)")
+    add_workers_option(p)
     p.set_defaults(handler=command_demo)

@@ -398,7 +398,7 @@ def _add_photo_options(p) -> None:
 
 
 def add_subcommands(commands) -> None:
-    from .options import add_parameters_options
+    from .options import add_parameters_options, add_workers_option
 
     p = commands.add_parser("fit", help="fit atmosphere parameters to sky samples (CSV) or photos")
     p.add_argument("samples", nargs="*", type=Path, help="sky samples CSV file(s), each one group (one sun, one exposure)")
@@ -423,6 +423,7 @@ def add_subcommands(commands) -> None:
     p.add_argument("--fit-vignetting", action="store_true",
                    help="quantities: also fit a radial vignetting 1 + k2 r^2 + k4 r^4 per photo (r = 1 at the image corners)")
     p.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4)"))
+    add_workers_option(p)
     p.add_argument("--max-steps", type=MAX_STEPS, help=MAX_STEPS.help("bfgs: optimizer steps at most (default 100); quantities: per solve (default 30)"))
     p.add_argument("--evaluate", action="store_true", help="print the loss and its gradient at the start, as JSON; no fit")
     p.add_argument("-o", "--output", type=output_path, help="FITTED.json (report and plots beside it)")
@@ -436,5 +437,6 @@ def add_subcommands(commands) -> None:
     _add_photo_options(v)
     v.add_argument("--table-size", default="bruneton", help="tables of the prediction (default bruneton)")
     v.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4)"))
+    add_workers_option(v)
     v.add_argument("-o", "--output", type=output_path, required=True, help="VALIDATION.json (the plot beside it)")
     v.set_defaults(handler=command_validate)

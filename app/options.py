@@ -14,6 +14,7 @@ from pathlib import Path
 
 from atmos_warp.errors import AtmosWarpError, InputFileError, OptionError
 from atmos_warp.parameters import PRESETS, AtmosphereParameters, earth, preset
+from atmos_warp.resources import MAX_WORKERS
 from atmos_warp.tables import MAX_ORDERS
 
 
@@ -111,6 +112,17 @@ SAMPLES_PER_PHOTO = OptionRange("--samples-per-photo", 1, 1_000_000, "", integer
 MAX_STEPS = OptionRange("--max-steps", 1, 100_000, "", integer=True)
 EXPOSURE = OptionRange("--exposure", 0.0, 1e30, "", low_open=True)
 ORDERS = OptionRange("--orders", 1, MAX_ORDERS, "", integer=True)
+WORKERS = OptionRange("--workers", 1, MAX_WORKERS, "processes", integer=True)
+
+
+def add_workers_option(parser: argparse.ArgumentParser) -> None:
+    """--workers (dest `workers`, None: the default) for every command that precomputes; the CLI's
+    main hands it to atmos_warp.resources.use_workers before the command runs."""
+    parser.add_argument(
+        "--workers", type=WORKERS, default=None,
+        help=WORKERS.help("processes the precompute splits its rows over (default: one per core for tables of "
+                          "200,000 texels or more, else 1; more than the cores is allowed, with a warning)"),
+    )
 
 
 def add_parameters_options(parser: argparse.ArgumentParser, required: bool = False) -> None:
@@ -122,7 +134,7 @@ def add_parameters_options(parser: argparse.ArgumentParser, required: bool = Fal
 def add_table_options(
     parser: argparse.ArgumentParser, default_size: str = "small", size_option: str = "--size", with_source: bool = False
 ) -> None:
-    """Table sizes and orders (dest `table_size`, `orders`); with_source adds --tables and --no-cache.
+    """Table sizes, orders and workers (dest `table_size`, `orders`, `workers`); with_source adds --tables and --no-cache.
 
     `size_option` lets a command whose --size means something else (an image) name it --table-size.
     """
@@ -133,6 +145,7 @@ def add_table_options(
         help="table sizes: bruneton | small | tiny | large, optionally with overrides, e.g. 'bruneton,scattering_nu=32'",
     )
     parser.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4; hazy skies need more)"))
+    add_workers_option(parser)
     if with_source:
         parser.add_argument("--tables", type=Path, help="precomputed tables (.npz) instead of computing or using the cache")
         parser.add_argument("--no-cache", action="store_true", help="neither read nor write the table cache")

@@ -20,3 +20,8 @@ class InputFileError(AtmosWarpError):
 
 class OptionError(AtmosWarpError, ValueError):
     """A command-line option (size, order count, camera, ...) is out of range."""
+
+
+class WorkerProcessDied(RuntimeError):
+    """A worker process of a split precompute ended mid-run (killed, out of memory): not the user's
+    mistake, but explained in one line too; the CLI exits with status 1 (atmos_warp/parallel.py)."""

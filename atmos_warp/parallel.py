@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .errors import WorkerProcessDied
 from .interrupts import ignore_stopping_signals, raise_if_stopped, stopping_signals_blocked
 
 _WARP_DTYPES = {"vec2": wp.vec2, "vec3": wp.vec3, "vec4": wp.vec4, "float32": wp.float32, "int32": wp.int32}
@@ -208,10 +209,6 @@ def _serve_on_standard_streams() -> None:
     protocol_out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # anything printed (Warp's messages) goes to stderr instead
     _worker_main(_PipeConnection(sys.stdin.buffer, protocol_out))
-
-
-class WorkerProcessDied(RuntimeError):
-    """A worker process ended in the middle of a precompute (killed, out of memory, crashed)."""
 
 
 def row_bounds(rows: int, processes: int) -> list[int]:

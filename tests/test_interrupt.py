@@ -1,4 +1,5 @@
-"""Ctrl-C, SIGTERM and SIGHUP during a command leave no half-written file, cache entry or shared memory."""
+"""Ctrl-C, SIGTERM and SIGHUP during a command, or a worker process killed, leave no half-written
+file, cache entry or shared memory."""
 
 import contextlib
 import os
@@ -208,6 +209,57 @@ def test_sigterm_stops_the_demo_like_ctrl_c(tmp_path):
         lambda folder: ["demo", "-o", str(folder), "--table-size", "tiny", "--fit-size", "tiny"],
         tmp_path, lambda folder: [folder / "index.html"], seed=4, moments=(1.0, 30.0),
     )
+
+
+# ------------------------------------------------------------------------------ a worker killed
+#
+# A worker process killed outright (SIGKILL: the OOM killer, an impatient user) cannot clean up:
+# the main process sees its pipe close, stops the other workers, unlinks the shared memory and
+# says so in one line (exit 1); nothing is written, no cache entry made, and the next run succeeds.
+
+
+def killed_worker_commands(tmp_path: Path) -> dict:
+    queries = tmp_path / "q.csv"
+    queries.write_text("altitude_m,view_zenith_deg,sun_zenith_deg,azimuth_deg\n0,10,30,0\n")
+    common = ["--preset", "earth", "--size", "small", "--orders", "4", "--workers", "3"]
+    return {
+        "precompute": (["precompute", *common, "-o", str(tmp_path / "out" / "tables.npz")], tmp_path / "out" / "tables.npz"),
+        "radiance": (["radiance", *common, "--in", str(queries), "-o", str(tmp_path / "r.csv")], tmp_path / "r.csv"),
+    }
+
+
+@pytest.mark.parametrize("command", ["precompute", "radiance"])
+def test_a_killed_worker_stops_the_command_in_one_line_and_leaves_nothing(tmp_path, command):
+    cache = tmp_path / "cache"
+    env = dict(os.environ, ATMOS_WARP_CACHE=str(cache))
+    arguments, output = killed_worker_commands(tmp_path)[command]
+    process = subprocess.Popen([sys.executable, "-m", "app.cli", *arguments], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                               text=True, env=env, start_new_session=True)
+    seen = []
+    for line in process.stderr:
+        seen.append(line)
+        if "worker processes started" in line:
+            break
+    deadline = time.time() + 30
+    while len(workers_of(cache)) < 2 and time.time() < deadline:
+        time.sleep(0.05)
+    victim = workers_of(cache)[0]
+    os.kill(victim, signal.SIGKILL)
+    _, rest = process.communicate(timeout=240)
+    err = "".join(seen) + rest
+    assert process.returncode == 1, err
+    errors = [line for line in err.splitlines() if ": error:" in line]
+    assert len(errors) == 1 and errors[0].startswith(f"atmos-warp {command}: error: worker process {victim} was killed by SIGKILL during "), err
+    assert "no partial output was left" in errors[0] and "Traceback" not in err, err
+    assert not output.exists()
+    assert not cache.exists() or list(cache.iterdir()) == []
+    assert_nothing_left(tmp_path, cache, process.pid)  # no segment, no worker process
+    again = subprocess.Popen([sys.executable, "-m", "app.cli", *arguments], env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    _, err = again.communicate(timeout=240)
+    assert again.returncode == 0, err
+    assert output.exists()
+    assert_nothing_left(tmp_path, cache, again.pid)
 
 
 @pytest.fixture

@@ -152,3 +152,20 @@ def test_an_interrupted_backward_refuses_to_go_on(monkeypatch):
         monkeypatch.setattr(wp, "launch", launch)
         with pytest.raises(RuntimeError, match="stopped by an earlier interruption"):
             run.gradients([(radiance, np.ones((1, 3)))])
+
+
+COMMANDS_THAT_PRECOMPUTE = ("precompute", "radiance", "render", "preview", "export", "fit", "validate", "demo")
+
+
+def test_workers_0_is_refused_in_one_line_and_every_command_that_precomputes_shows_the_range(capsys, tmp_path):
+    from app.cli import main
+
+    output = tmp_path / "tables.npz"
+    assert main(["precompute", "--preset", "earth", "--size", "tiny", "--workers", "0", "-o", str(output)]) == 2
+    err = capsys.readouterr().err
+    assert "argument --workers: 0 is out of range; valid range is [1, 256] processes" in err and "Traceback" not in err
+    assert not output.exists()
+    for command in COMMANDS_THAT_PRECOMPUTE:
+        assert main([command, "--help"]) == 0
+        help_text = " ".join(capsys.readouterr().out.split())
+        assert "--workers WORKERS" in help_text and "with a warning); [1, 256] processes" in help_text, command
