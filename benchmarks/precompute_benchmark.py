@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/precompute_benchmark.py [--sizes small,bruneton] [--wavelengths 3,47] [--orders 4]
         [--frames view,sun] [--repeats 1]
+    .venv/bin/python benchmarks/precompute_benchmark.py --scaling [--scaling-size small|bruneton]
+        [--scaling-workers 1,2] [--scaling-wavelengths 3,15,47] [--repeats 3]
 
 Prints one table (stage, frame, size, wavelengths, seconds, ratio). `--frames` runs the density
 in Bruneton's view frame (one pass, the old scheme) and/or the sun frame (two passes, the
@@ -11,6 +13,12 @@ of the forward time; of 'forward' the ratio to the 60 s target (Bruneton size, 3
 of 'forward+backward' the ratio to the forward (target <= 4); of an adjoint stage its share of
 the backward; of 'backward/forward' the backward over the taped forward. Peak memory is the process's
 maximum resident set, measured in a fresh subprocess per configuration.
+
+`--scaling` prints instead the forward time (sun frame) against the number of processes the
+rows are split over (`--workers` of the commands) and against the number of wavelengths, each
+in a fresh subprocess, the configurations alternating per repeat: the speed-up over one process
+(ideal: the process count, up to the cores) and the time over that of 3 wavelengths (one group
+of the kernels' vec3; the geometry is recomputed per group, so it grows like the groups).
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ def stage_totals(timings_s: dict[str, float]) -> dict[str, float]:
     return stages
 
 
-def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: str = "sun") -> dict:
+def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: str = "sun", workers: int | None = None) -> dict:
     """Run in this process: one forward (and optionally forward + backward) precompute."""
     import resource
 
@@ -54,14 +62,16 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: s
             radiance, _ = warm_up.sky_radiance(*(np.full(1, value) for value in (parameters.bottom_radius_m, 0.5, 0.5, 0.5)))
             warm_up.gradients([(radiance, np.ones((1, parameters.n_wavelengths)))])
     start = time.perf_counter()
-    forward = AtmospherePrecomputation(parameters, size, orders, density_scheme=frame).run()
+    forward = AtmospherePrecomputation(parameters, size, orders, density_scheme=frame, workers=workers)
+    forward_workers = forward.workers
+    forward.run()
     forward_s = time.perf_counter() - start
-    result = {"forward_s": forward_s, "stages_s": stage_totals(forward.timings_s)}
+    result = {"forward_s": forward_s, "forward_workers": forward_workers, "stages_s": stage_totals(forward.timings_s)}
     if backward:
         rng = np.random.default_rng(0)
         n = 1000
         start = time.perf_counter()
-        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True, density_scheme=frame).run()
+        differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True, density_scheme=frame, workers=workers).run()
         radiance, _ = differentiable.sky_radiance(
             np.full(n, parameters.bottom_radius_m), rng.uniform(-1, 1, n), rng.uniform(-0.2, 1, n), rng.uniform(-1, 1, n)
         )
@@ -114,6 +124,32 @@ def result_rows(result: dict, frame: str, size: str, n: int, backward: bool) -> 
     return rows
 
 
+def run_child(child: str, env: dict) -> dict:
+    output = subprocess.run([sys.executable, __file__, "--child", child], env=env, capture_output=True, text=True, check=True).stdout
+    return json.loads(output.strip().splitlines()[-1])
+
+
+def scaling(size: str, orders: int, workers: list[int], wavelengths: list[int], repeats: int, env: dict) -> dict:
+    """Median forward seconds per (wavelengths, processes), and the table printed (module text)."""
+    import statistics
+
+    configurations = [(n, w) for n in wavelengths for w in workers]
+    runs: dict[tuple[int, int], list[float]] = {configuration: [] for configuration in configurations}
+    for _ in range(repeats):
+        for n, w in configurations:  # alternating, so that a busy machine slows all alike
+            result = run_child(f"{size}:{n}:{orders}:0:sun:{w}", env)
+            assert result["forward_workers"] == w, result
+            runs[(n, w)].append(result["forward_s"])
+    medians = {configuration: statistics.median(seconds) for configuration, seconds in runs.items()}
+    print(f"forward time, {size} size, {orders} orders, sun frame, median of {repeats} (fresh process each)")
+    print(f"{'wavelengths':>11s} {'processes':>9s} {'seconds':>9s} {'speed-up':>9s} {'vs 3 λ':>7s} {'groups':>6s}")
+    for n, w in configurations:
+        speed_up = medians[(n, workers[0])] / medians[(n, w)] if workers[0] == 1 else float("nan")
+        versus_three = medians[(n, w)] / medians[(3, w)] if (3, w) in medians else float("nan")
+        print(f"{n:11d} {w:9d} {medians[(n, w)]:9.2f} {speed_up:9.2f} {versus_three:7.2f} {-(-n // 3):6d}")
+    return {f"{n}/{w}": {"median_s": medians[(n, w)], "runs_s": runs[(n, w)]} for n, w in configurations}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="small,bruneton")
@@ -122,16 +158,27 @@ def main() -> None:
     parser.add_argument("--no-backward", action="store_true")
     parser.add_argument("--frames", default="view,sun", help="density frames to compare: view (Bruneton's one pass), sun (two passes)")
     parser.add_argument("--repeats", type=int, default=1, help="runs per configuration and frame, alternating; medians are printed")
+    parser.add_argument("--scaling", action="store_true", help="forward time against processes and wavelengths (module text)")
+    parser.add_argument("--scaling-size", default="small", help="table size of --scaling (default small; bruneton for Bruneton's)")
+    parser.add_argument("--scaling-workers", default="1,2", help="process counts of --scaling (default 1,2)")
+    parser.add_argument("--scaling-wavelengths", default="3,15,47", help="wavelength counts of --scaling (default 3,15,47)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args()
     if args.child:
-        size, n, orders, backward, frame = args.child.split(":")
-        print(json.dumps(measure(size, int(n), int(orders), backward == "1", frame)))
+        size, n, orders, backward, frame, workers = (args.child.split(":") + [""])[:6]
+        print(json.dumps(measure(size, int(n), int(orders), backward == "1", frame, int(workers) if workers else None)))
+        return
+    env = dict(os.environ, PYTHONPATH=str(REPOSITORY), WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache")))
+    if args.scaling:
+        workers = [int(x) for x in args.scaling_workers.split(",")]
+        wavelengths = [int(x) for x in args.scaling_wavelengths.split(",")]
+        results = scaling(args.scaling_size, args.orders, workers, wavelengths, args.repeats, env)
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=2))
         return
     rows = []
     results = {}
-    env = dict(os.environ, PYTHONPATH=str(REPOSITORY), WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(REPOSITORY / ".warp_cache")))
     frames = args.frames.split(",")
     for size in args.sizes.split(","):
         for n in (int(x) for x in args.wavelengths.split(",")):
@@ -140,10 +187,7 @@ def main() -> None:
             for _ in range(args.repeats):
                 for frame in frames:  # alternating: old, new, old, new, ...
                     child = f"{size}:{n}:{args.orders}:{int(backward)}:{frame}"
-                    output = subprocess.run(
-                        [sys.executable, __file__, "--child", child], env=env, capture_output=True, text=True, check=True
-                    ).stdout
-                    runs[frame].append(json.loads(output.strip().splitlines()[-1]))
+                    runs[frame].append(run_child(child, env))
             for frame in frames:
                 result = median_result(runs[frame])
                 results[f"{size}/{n}/{frame}"] = {"median": result, "runs": runs[frame]}
