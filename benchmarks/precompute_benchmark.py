@@ -18,7 +18,11 @@ maximum resident set, measured in a fresh subprocess per configuration.
 rows are split over (`--workers` of the commands) and against the number of wavelengths, each
 in a fresh subprocess, the configurations alternating per repeat: the speed-up over one process
 (ideal: the process count, up to the cores) and the time over that of 3 wavelengths (one group
-of the kernels' vec3; the geometry is recomputed per group, so it grows like the groups).
+of the kernels' vec3; the geometry is recomputed per group, so it grows like the groups). On a
+machine loaded by other programs the wall times say little about the split, so it also prints
+each process's CPU time (the main process's, and the workers' mean, their start included) and the
+CPU speed-up: one process's CPU time over the busiest process's, what an idle machine with a
+core per process would give, memory bandwidth aside.
 """
 
 from __future__ import annotations
@@ -45,6 +49,13 @@ def stage_totals(timings_s: dict[str, float]) -> dict[str, float]:
     return stages
 
 
+def _cpu_seconds(who: int) -> float:
+    import resource
+
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
 def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: str = "sun", workers: int | None = None) -> dict:
     """Run in this process: one forward (and optionally forward + backward) precompute."""
     import resource
@@ -62,11 +73,18 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: s
             radiance, _ = warm_up.sky_radiance(*(np.full(1, value) for value in (parameters.bottom_radius_m, 0.5, 0.5, 0.5)))
             warm_up.gradients([(radiance, np.ones((1, parameters.n_wavelengths)))])
     start = time.perf_counter()
+    main_cpu_start = _cpu_seconds(resource.RUSAGE_SELF)
     forward = AtmospherePrecomputation(parameters, size, orders, density_scheme=frame, workers=workers)
     forward_workers = forward.workers
-    forward.run()
+    forward.run()  # a forward stops (and waits for) its workers at the end: their CPU time is counted
     forward_s = time.perf_counter() - start
-    result = {"forward_s": forward_s, "forward_workers": forward_workers, "stages_s": stage_totals(forward.timings_s)}
+    result = {
+        "forward_s": forward_s,
+        "forward_workers": forward_workers,
+        "forward_main_cpu_s": _cpu_seconds(resource.RUSAGE_SELF) - main_cpu_start,
+        "forward_workers_cpu_s": _cpu_seconds(resource.RUSAGE_CHILDREN),
+        "stages_s": stage_totals(forward.timings_s),
+    }
     if backward:
         rng = np.random.default_rng(0)
         n = 1000
@@ -134,20 +152,28 @@ def scaling(size: str, orders: int, workers: list[int], wavelengths: list[int], 
     import statistics
 
     configurations = [(n, w) for n in wavelengths for w in workers]
-    runs: dict[tuple[int, int], list[float]] = {configuration: [] for configuration in configurations}
+    runs: dict[tuple[int, int], list[dict]] = {configuration: [] for configuration in configurations}
     for _ in range(repeats):
         for n, w in configurations:  # alternating, so that a busy machine slows all alike
             result = run_child(f"{size}:{n}:{orders}:0:sun:{w}", env)
             assert result["forward_workers"] == w, result
-            runs[(n, w)].append(result["forward_s"])
-    medians = {configuration: statistics.median(seconds) for configuration, seconds in runs.items()}
+            runs[(n, w)].append(result)
+    medians = {configuration: median_result(results) for configuration, results in runs.items()}
     print(f"forward time, {size} size, {orders} orders, sun frame, median of {repeats} (fresh process each)")
-    print(f"{'wavelengths':>11s} {'processes':>9s} {'seconds':>9s} {'speed-up':>9s} {'vs 3 λ':>7s} {'groups':>6s}")
+    print(f"{'wavelengths':>11s} {'processes':>9s} {'seconds':>9s} {'speed-up':>9s} {'vs 3 λ':>7s} {'groups':>6s} "
+          f"{'CPU s main':>10s} {'per worker':>10s} {'CPU speed-up':>12s}")
     for n, w in configurations:
-        speed_up = medians[(n, workers[0])] / medians[(n, w)] if workers[0] == 1 else float("nan")
-        versus_three = medians[(n, w)] / medians[(3, w)] if (3, w) in medians else float("nan")
-        print(f"{n:11d} {w:9d} {medians[(n, w)]:9.2f} {speed_up:9.2f} {versus_three:7.2f} {-(-n // 3):6d}")
-    return {f"{n}/{w}": {"median_s": medians[(n, w)], "runs_s": runs[(n, w)]} for n, w in configurations}
+        m = medians[(n, w)]
+        single = medians.get((n, 1))
+        speed_up = single["forward_s"] / m["forward_s"] if single else float("nan")
+        versus_three = m["forward_s"] / medians[(3, w)]["forward_s"] if (3, w) in medians else float("nan")
+        per_worker = m["forward_workers_cpu_s"] / (w - 1) if w > 1 else 0.0
+        # The speed-up an idle machine with a core per process would give: one process's CPU
+        # time over the busiest process's (the load of other programs drops out).
+        cpu_speed_up = single["forward_main_cpu_s"] / max(m["forward_main_cpu_s"], per_worker) if single else float("nan")
+        print(f"{n:11d} {w:9d} {m['forward_s']:9.2f} {speed_up:9.2f} {versus_three:7.2f} {-(-n // 3):6d} "
+              f"{m['forward_main_cpu_s']:10.2f} {per_worker:10.2f} {cpu_speed_up:12.2f}")
+    return {f"{n}/{w}": {"median": medians[(n, w)], "runs": runs[(n, w)]} for n, w in configurations}
 
 
 def main() -> None:
