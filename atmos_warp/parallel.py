@@ -100,7 +100,8 @@ class SharedArrays:
             segment = shared_memory.SharedMemory(create=True, size=nbytes, name=segment_name)
             self._segments.append(segment)
         view = np.ndarray(numpy_shape, dtype=_NUMPY_OF[name], buffer=segment.buf)
-        view[...] = 0 if values is None else np.asarray(values).reshape(numpy_shape)
+        if values is not None:  # a new segment reads as zeros (ftruncate): writing them would only map every page here
+            view[...] = np.asarray(values).reshape(numpy_shape)
         array = wp.array(view, dtype=dtype, device="cpu", copy=False)
         self._descriptions[id(array)] = ("shared", segment.name, numpy_shape, name)
         # The array keeps its mapping alive: closing a segment unmaps it under the array's feet.
