@@ -124,7 +124,8 @@ class AtmospherePrecomputation:
         self.workers = self._choose_workers(workers)
         self._shared = SharedArrays() if self.workers > 1 else None
         self._splitter: RowSplitter | None = None
-        self._finalizer: weakref.finalize | None = None
+        # Dropped without close() (or never run): the workers and the shared memory go with the object.
+        self._finalizer = weakref.finalize(self, _stop_worker, None, self._shared) if self._shared is not None else None
         self._build_inputs()
 
     def _choose_workers(self, workers: int | None) -> int:
@@ -317,7 +318,7 @@ class AtmospherePrecomputation:
         if self._shared is not None:
             start = time.perf_counter()
             self._splitter = RowSplitter(self._shared, self.workers)
-            # Dropped without close(): the workers and the shared memory go with the object.
+            self._finalizer.detach()
             self._finalizer = weakref.finalize(self, _stop_worker, self._splitter, self._shared)
             self.progress(f"{self.workers - 1} worker process{'es' if self.workers > 2 else ''} started "
                           f"({time.perf_counter() - start:.2f} s): {self.workers} processes")

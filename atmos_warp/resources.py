@@ -114,7 +114,7 @@ def requested_workers() -> int | None:
 def worker_processes(sizes: TableSizes, requested: int | None = None) -> int:
     """How many processes precompute tables of `sizes`: `requested`, else `requested_workers()`,
     else the default (module text); at most one per r row."""
-    count = requested or requested_workers()
+    count = requested if requested is not None else requested_workers()
     if count is None:
         count = usable_cores() if sizes.scattering_texels >= SPLIT_MIN_TEXELS else 1
     return max(1, min(check_worker_count(count, "workers"), sizes.scattering_r))

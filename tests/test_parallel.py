@@ -63,6 +63,8 @@ def test_the_default_is_one_process_per_core_for_large_tables_and_one_for_small(
     assert resources.worker_processes(tiny) == 1
     assert resources.worker_processes(tiny, 3) == 3
     assert resources.worker_processes(tiny, 9) == tiny.scattering_r  # at least one row each
+    with pytest.raises(OptionError, match=r"workers 0 is out of range; valid range is \[1, 256\] processes"):
+        AtmospherePrecomputation(earth(), "tiny", 2, workers=0)
     monkeypatch.setenv(resources.WORKERS_VARIABLE, "5")
     assert resources.worker_processes(bruneton) == 5
     monkeypatch.setenv(resources.WORKERS_VARIABLE, "0")
@@ -169,3 +171,24 @@ def test_workers_0_is_refused_in_one_line_and_every_command_that_precomputes_sho
         assert main([command, "--help"]) == 0
         help_text = " ".join(capsys.readouterr().out.split())
         assert "--workers WORKERS" in help_text and "with a warning); [1, 256] processes" in help_text, command
+
+
+def test_a_worker_killed_before_the_backward_stops_it_in_one_line_and_leaves_no_segment():
+    import os
+    import signal
+    from pathlib import Path
+
+    from atmos_warp.errors import WorkerProcessDied
+    from atmos_warp.parallel import segment_name_prefix
+
+    parameters = earth()
+    run = AtmospherePrecomputation(parameters, "tiny", 2, requires_grad=True, workers=3).run()
+    radiance, _ = run.sky_radiance([parameters.bottom_radius_m], [0.5], [0.3], [0.2])
+    victim, survivor = run._splitter.worker_processes
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait(timeout=10)
+    with pytest.raises(WorkerProcessDied, match=rf"^worker process {victim.pid} was killed by SIGKILL during \w+; the precompute was stopped$"):
+        run.gradients([(radiance, np.ones((1, 3)))])
+    assert survivor.wait(timeout=10) is not None  # the other worker is stopped too
+    run.close()
+    assert sorted(Path("/dev/shm").glob(f"{segment_name_prefix()}*")) == []
