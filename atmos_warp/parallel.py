@@ -231,7 +231,7 @@ def _add_and_zero_part(original: np.ndarray, scratches: list[np.ndarray], part: 
         scratch_flat[low:high] = 0
 
 
-def _describe_signal(status: int | None) -> str:
+def _how_it_ended(status: int | None) -> str:
     if status is None:
         return "ended"
     if status < 0:
@@ -262,7 +262,7 @@ class _Worker:
         except subprocess.TimeoutExpired:
             status = None
         return WorkerProcessDied(
-            f"worker process {self.process.pid} {_describe_signal(status)} during {kernel_name}; the precompute was stopped"
+            f"worker process {self.process.pid} {_how_it_ended(status)} during {kernel_name}; the precompute was stopped"
         )
 
     def send(self, message, kernel_name: str) -> None:
@@ -278,15 +278,16 @@ class _Worker:
             raise self.died(kernel_name) from None
 
     def stop(self, kill: bool) -> None:
-        if self.process.poll() is None:
+        """Ask the worker to end (killed instead when its replies are out of step) and close its pipe."""
+        if self.process.poll() is None and not kill:
             try:
-                if kill:
-                    raise OSError("killed")
                 self.connection.send(None)
                 self.process.wait(timeout=10)
-            except (BrokenPipeError, OSError, subprocess.TimeoutExpired):
-                self.process.kill()
-                self.process.wait()
+            except (OSError, subprocess.TimeoutExpired):
+                pass
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
         for stream in (self.process.stdin, self.process.stdout):
             try:
                 stream.close()
