@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/precompute_benchmark.py [--sizes small,bruneton] [--wavelengths 3,47] [--orders 4]
         [--frames view,sun] [--repeats 1]
     .venv/bin/python benchmarks/precompute_benchmark.py --scaling [--scaling-size small|bruneton]
-        [--scaling-workers 1,2] [--scaling-wavelengths 3,15,47] [--repeats 3]
+        [--scaling-workers 1,2] [--scaling-wavelengths 3,15,47] [--scaling-backward] [--repeats 3]
 
 Prints one table (stage, frame, size, wavelengths, seconds, ratio). `--frames` runs the density
 in Bruneton's view frame (one pass, the old scheme) and/or the sun frame (two passes, the
@@ -89,6 +89,8 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: s
         rng = np.random.default_rng(0)
         n = 1000
         start = time.perf_counter()
+        main_cpu_start = _cpu_seconds(resource.RUSAGE_SELF)
+        workers_cpu_start = _cpu_seconds(resource.RUSAGE_CHILDREN)
         differentiable = AtmospherePrecomputation(parameters, size, orders, requires_grad=True, density_scheme=frame, workers=workers).run()
         radiance, _ = differentiable.sky_radiance(
             np.full(n, parameters.bottom_radius_m), rng.uniform(-1, 1, n), rng.uniform(-0.2, 1, n), rng.uniform(-1, 1, n)
@@ -96,7 +98,11 @@ def measure(size: str, n_wavelengths: int, orders: int, backward: bool, frame: s
         middle = time.perf_counter()
         differentiable.gradients([(radiance, np.ones((n, parameters.n_wavelengths)))])
         end = time.perf_counter()
-        differentiable.close()
+        differentiable.close()  # waits for its workers: their CPU time is counted
+        result.update(
+            forward_backward_main_cpu_s=_cpu_seconds(resource.RUSAGE_SELF) - main_cpu_start,
+            forward_backward_workers_cpu_s=_cpu_seconds(resource.RUSAGE_CHILDREN) - workers_cpu_start,
+        )
         adjoints = {name: seconds for name, seconds in differentiable.timings_s.items() if name.startswith("adjoint of ")}
         result.update(
             taped_forward_s=middle - start,
@@ -147,32 +153,34 @@ def run_child(child: str, env: dict) -> dict:
     return json.loads(output.strip().splitlines()[-1])
 
 
-def scaling(size: str, orders: int, workers: list[int], wavelengths: list[int], repeats: int, env: dict) -> dict:
-    """Median forward seconds per (wavelengths, processes), and the table printed (module text)."""
+def scaling(size: str, orders: int, workers: list[int], wavelengths: list[int], repeats: int, env: dict, backward: bool = False) -> dict:
+    """Median forward (and forward + backward) seconds per (wavelengths, processes), the tables printed (module text)."""
     import statistics
 
     configurations = [(n, w) for n in wavelengths for w in workers]
     runs: dict[tuple[int, int], list[dict]] = {configuration: [] for configuration in configurations}
     for _ in range(repeats):
         for n, w in configurations:  # alternating, so that a busy machine slows all alike
-            result = run_child(f"{size}:{n}:{orders}:0:sun:{w}", env)
+            result = run_child(f"{size}:{n}:{orders}:{int(backward)}:sun:{w}", env)
             assert result["forward_workers"] == w, result
             runs[(n, w)].append(result)
     medians = {configuration: median_result(results) for configuration, results in runs.items()}
-    print(f"forward time, {size} size, {orders} orders, sun frame, median of {repeats} (fresh process each)")
-    print(f"{'wavelengths':>11s} {'processes':>9s} {'seconds':>9s} {'speed-up':>9s} {'vs 3 λ':>7s} {'groups':>6s} "
-          f"{'CPU s main':>10s} {'per worker':>10s} {'CPU speed-up':>12s}")
-    for n, w in configurations:
-        m = medians[(n, w)]
-        single = medians.get((n, 1))
-        speed_up = single["forward_s"] / m["forward_s"] if single else float("nan")
-        versus_three = m["forward_s"] / medians[(3, w)]["forward_s"] if (3, w) in medians else float("nan")
-        per_worker = m["forward_workers_cpu_s"] / (w - 1) if w > 1 else 0.0
-        # The speed-up an idle machine with a core per process would give: one process's CPU
-        # time over the busiest process's (the load of other programs drops out).
-        cpu_speed_up = single["forward_main_cpu_s"] / max(m["forward_main_cpu_s"], per_worker) if single else float("nan")
-        print(f"{n:11d} {w:9d} {m['forward_s']:9.2f} {speed_up:9.2f} {versus_three:7.2f} {-(-n // 3):6d} "
-              f"{m['forward_main_cpu_s']:10.2f} {per_worker:10.2f} {cpu_speed_up:12.2f}")
+    for label, prefix in [("forward", "forward")] + ([("forward + backward", "forward_backward")] if backward else []):
+        print(f"{label} time, {size} size, {orders} orders, sun frame, median of {repeats} (fresh process each)")
+        print(f"{'wavelengths':>11s} {'processes':>9s} {'seconds':>9s} {'speed-up':>9s} {'vs 3 λ':>7s} {'groups':>6s} "
+              f"{'CPU s main':>10s} {'per worker':>10s} {'CPU speed-up':>12s}")
+        for n, w in configurations:
+            m = medians[(n, w)]
+            single = medians.get((n, 1))
+            speed_up = single[f"{prefix}_s"] / m[f"{prefix}_s"] if single else float("nan")
+            versus_three = m[f"{prefix}_s"] / medians[(3, w)][f"{prefix}_s"] if (3, w) in medians else float("nan")
+            per_worker = m[f"{prefix}_workers_cpu_s"] / (w - 1) if w > 1 else 0.0
+            # The speed-up an idle machine with a core per process would give: one process's CPU
+            # time over the busiest process's (the load of other programs drops out).
+            busiest = max(m[f"{prefix}_main_cpu_s"], per_worker)
+            cpu_speed_up = single[f"{prefix}_main_cpu_s"] / busiest if single else float("nan")
+            print(f"{n:11d} {w:9d} {m[f'{prefix}_s']:9.2f} {speed_up:9.2f} {versus_three:7.2f} {-(-n // 3):6d} "
+                  f"{m[f'{prefix}_main_cpu_s']:10.2f} {per_worker:10.2f} {cpu_speed_up:12.2f}")
     return {f"{n}/{w}": {"median": medians[(n, w)], "runs": runs[(n, w)]} for n, w in configurations}
 
 
@@ -188,6 +196,7 @@ def main() -> None:
     parser.add_argument("--scaling-size", default="small", help="table size of --scaling (default small; bruneton for Bruneton's)")
     parser.add_argument("--scaling-workers", default="1,2", help="process counts of --scaling (default 1,2)")
     parser.add_argument("--scaling-wavelengths", default="3,15,47", help="wavelength counts of --scaling (default 3,15,47)")
+    parser.add_argument("--scaling-backward", action="store_true", help="--scaling also times forward + backward")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args()
@@ -199,7 +208,7 @@ def main() -> None:
     if args.scaling:
         workers = [int(x) for x in args.scaling_workers.split(",")]
         wavelengths = [int(x) for x in args.scaling_wavelengths.split(",")]
-        results = scaling(args.scaling_size, args.orders, workers, wavelengths, args.repeats, env)
+        results = scaling(args.scaling_size, args.orders, workers, wavelengths, args.repeats, env, args.scaling_backward)
         if args.json:
             args.json.write_text(json.dumps(results, indent=2))
         return
