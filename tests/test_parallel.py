@@ -126,6 +126,22 @@ def test_n_processes_give_the_same_gradients():
         np.testing.assert_allclose(warp_adjoints[key], value, rtol=2e-4, atol=1e-30, err_msg=f"{key} (Warp's adjoints)")
 
 
+def test_the_scratch_sum_split_over_the_processes_gives_bit_identical_gradients(monkeypatch):
+    """Tiny tables are summed by the main process alone; with the threshold at 0 every process sums
+    its part (the workers' "sum" messages): each element is summed in the same order either way."""
+    from atmos_warp import parallel
+
+    by_main = taped_gradients(3)
+    monkeypatch.setattr(parallel, "_SPLIT_SUM_MIN_ELEMENTS", 0)
+    kinds = []
+    send = parallel._Worker.send
+    monkeypatch.setattr(parallel._Worker, "send", lambda worker, message, name: (kinds.append(message and message[0]), send(worker, message, name))[1])
+    split = taped_gradients(3)
+    assert kinds.count("sum") >= 2 * 7, kinds  # both workers, for every split adjoint of the backward
+    for key, value in by_main.items():
+        np.testing.assert_array_equal(split[key], value, err_msg=key)
+
+
 def test_a_dropped_differentiable_precompute_stops_its_workers():
     run = AtmospherePrecomputation(earth(), "tiny", 2, requires_grad=True, workers=3).run()
     processes = run._splitter.worker_processes
