@@ -16,8 +16,9 @@ Each stage writes a new array (no array is written twice), so the tape can repla
 of every launch; the gradient of anything computed from the tables with respect to every
 parameter comes from one backward pass. The three heavy 4D stages (single scattering, density,
 ray integral) put hand-written adjoints on the tape (`kernels/*_adjoint.py`, 2-3x faster than
-Warp's replay of their loops); the others keep Warp's. With two processes the forward launches
-of the 4D stages and their adjoints are split by r rows (`atmos_warp.parallel`).
+Warp's replay of their loops); the others keep Warp's. With several processes (`workers`, by
+default one per core for large tables: atmos_warp/resources.py) the forward launches of the 4D
+stages and their adjoints are split by r rows (`atmos_warp.parallel`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from .parallel import RowSplitter, SharedArrays
 from .parameter_registry import ATMOSPHERE_FIELD_OF_KEY, SCALAR_ENTRY_OF_KEY, SPECTRAL_ROW_OF_KEY
 from .parameters import AtmosphereParameters
 from .reference import density_sphere_of_rows
+from .resources import requested_workers, worker_processes
 from .tables import MAX_ORDERS, AtmosphereTables, TableSizes, table_sizes
 
 #: How the scattering density is computed: two passes on a grid in the sun's frame (the default,
@@ -69,7 +71,7 @@ class AtmospherePrecomputation:
     Use `precompute_tables` for plain tables; use this class directly (requires_grad=True) for
     gradients: run(), then `sky_radiance(...)` inside the same recording, then `gradients(...)`
     as often as needed, then `close()` (or use it as a context manager), which stops the worker
-    process a large differentiable precompute keeps for its backward passes.
+    processes a large differentiable precompute keeps for its backward passes.
     """
 
     def __init__(
@@ -106,25 +108,21 @@ class AtmospherePrecomputation:
         self.workers = self._choose_workers(workers)
         self._shared = SharedArrays() if self.workers > 1 else None
         self._splitter: RowSplitter | None = None
-        self._finalizer: weakref.finalize | None = None
+        # Dropped without close() (or never run): the workers and the shared memory go with the object.
+        self._finalizer = weakref.finalize(self, _stop_worker, None, self._shared) if self._shared is not None else None
         self._build_inputs()
 
     def _choose_workers(self, workers: int | None) -> int:
-        """Two processes for large precomputes (float32, with or without the tape); one otherwise."""
+        """The processes of `resources.worker_processes` (float32 only: the workers load those
+        kernels); one where /dev/shm cannot hold the arrays of a default choice."""
         if self.precision != "float32":
             return 1
-        if workers is None:
-            configured = os.environ.get("ATMOS_WARP_WORKERS")
-            if configured:
-                workers = int(configured)
-            else:
-                large = self.sizes.scattering_texels >= 200_000
-                workers = 2 if large and (os.cpu_count() or 1) >= 2 and self._shared_memory_suffices() else 1
-        if workers not in (1, 2):
-            raise OptionError(f"workers = {workers!r}: valid values are 1 and 2")
-        return workers
+        count = worker_processes(self.sizes, workers)
+        if workers is None and requested_workers() is None and count > 1 and not self._shared_memory_suffices(count):
+            return 1
+        return count
 
-    def _shared_memory_suffices(self) -> bool:
+    def _shared_memory_suffices(self, processes: int) -> bool:
         """Whether /dev/shm can hold every table (and gradient) of this run, with room to spare.
 
         Containers often mount a small /dev/shm (Docker: 64 MB), where running out would kill
@@ -135,9 +133,11 @@ class AtmospherePrecomputation:
         except OSError:
             return False
         groups = math.ceil(self.parameters.n_wavelengths / 3)
-        tables_per_group = 2 + 3 * max(self.orders - 1, 0) + 2  # single R, M; per order J, L_n, sum; scratch
+        tables_per_group = 2 + 3 * max(self.orders - 1, 0)  # single R, M; per order J, L_n, sum
         texel_bytes = self.sizes.scattering_texels * 3 * 4
-        needed = groups * tables_per_group * texel_bytes * (2 if self.requires_grad else 1)
+        needed = groups * tables_per_group * texel_bytes
+        if self.requires_grad:  # the gradients, and each worker's scratch arrays (about 3 tables)
+            needed = 2 * needed + (processes - 1) * 3 * texel_bytes
         return stats.f_bavail * stats.f_frsize >= 1.5 * needed
 
     # ------------------------------------------------------------------ inputs
@@ -223,7 +223,7 @@ class AtmospherePrecomputation:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
     def _launch_split(self, module_name: str, kernel_name: str, dim, inputs, accumulated=(), adj_inputs=None, adj_accumulated=()) -> None:
-        """Launch a kernel whose last argument is r_offset, over both processes if there are two.
+        """Launch a kernel whose last argument is r_offset, over all the processes if there are several.
 
         Never recorded on the tape (the callers record adjoints themselves). `accumulated` and
         the adjoint arguments are those of RowSplitter.launch.
@@ -299,10 +299,11 @@ class AtmospherePrecomputation:
         """All stages; with requires_grad they are recorded for `gradients` (call `close` after)."""
         if self._shared is not None:
             start = time.perf_counter()
-            self._splitter = RowSplitter(self._shared)
-            # Dropped without close(): the worker and the shared memory go with the object.
+            self._splitter = RowSplitter(self._shared, self.workers)
+            self._finalizer.detach()
             self._finalizer = weakref.finalize(self, _stop_worker, self._splitter, self._shared)
-            self.progress(f"worker process started ({time.perf_counter() - start:.2f} s): 2 cores")
+            self.progress(f"{self.workers - 1} worker process{'es' if self.workers > 2 else ''} started "
+                          f"({time.perf_counter() - start:.2f} s): {self.workers} processes")
         try:
             if self.tape is not None:
                 with self.tape:
@@ -317,7 +318,7 @@ class AtmospherePrecomputation:
         return self
 
     def close(self) -> None:
-        """Stop the worker process and unlink the shared memory (the arrays stay readable)."""
+        """Stop the worker processes and unlink the shared memory (the arrays stay readable)."""
         if self._finalizer is not None:
             self._finalizer.detach()
             self._finalizer = None
