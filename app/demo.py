@@ -94,8 +94,13 @@ def residual_picture(observed: np.ndarray, model: np.ndarray, sky: np.ndarray, l
 DEMO_FILES = (
     "index.html", "mask.png", "fitted.json", "fitted.report.json", "fitted.convergence.png", "fitted.residual.png",
     "photo_vs_fitted.png", "fitted_sky.exr", "fitted_sky.png", "earth_default_sky.exr", "earth_default_sky.png",
+    "noon_fitted_vs_earth.png", "noon_fitted.exr", "noon_fitted.png", "noon_earth_default.exr", "noon_earth_default.png",
     "planet_from_orbit.exr", "planet_from_orbit.png", "single_vs_multiple.png",
 )
+#: The share of the photo's samples the fit never sees; the demo reports its error on them.
+HOLDOUT_FRACTION = 0.2
+#: The noon of the pictures: the sun at Venice (45.4 deg N) at noon at an equinox, zenith = latitude.
+NOON_SUN_ZENITH_DEG = 45.4
 
 
 def check_demo_request(output: Path, photo: Path, table_size: str, fit_size: str, quiet: bool) -> None:
@@ -116,13 +121,26 @@ def run_demo(
     output: Path,
     photo: Path = BUNDLED_PHOTO,
     table_size: str = "bruneton",
-    fit_size: str = "small",
+    fit_size: str = "bruneton",
     quiet: bool = False,
     n_samples: int = 500,
+    holdout_fraction: float = HOLDOUT_FRACTION,
+    max_steps: int = 30,
 ) -> Path:
+    """The demo (module text) into the folder `output`; returns its index.html.
+
+    The fit is the quantities engine (fit/least_squares.py): aerosol optical depth, Angstrom
+    exponent, single-scattering albedo, g, both scale heights and the ground albedo, with the
+    clear-sky priors of fit/quantities.py, an unknown exposure and white balance (a photo's
+    colours are the camera's), its answer decided on `fit_size` reference tables; a random
+    `holdout_fraction` of the samples is held out and predicted. `max_steps`: per solve (the
+    fast test's few steps check the plumbing, not the answer).
+    """
+    from fit.least_squares import fit_sky
     from fit.photo import photo_to_samples, save_mask_png
-    from fit.report import write_fit_outputs
-    from fit.solve import fit_atmosphere
+    from fit.quantities import DEFAULT_FREE, EARTH_PRIOR
+    from fit.report import nuisance_summary_lines, write_outcome_outputs
+    from fit.samples import split_holdout
     from atmos_warp.cameras import Camera
     from render.image import render_image, render_single_vs_multiple, write_render
     from atmos_warp.image_io import auto_exposure, tonemap_to_srgb8, write_png
@@ -147,36 +165,35 @@ def run_demo(
             camera = Camera("equirect", width, height)
             samples = photo_to_samples(image, camera, n_samples=n_samples, photo_name=str(photo))
             save_mask_png(folder / "mask.png", samples, image.rgb)
+            fitted_samples, heldout_samples = split_holdout(samples.samples, None, holdout_fraction)
             watch.say(
                 f"sun found at zenith {samples.sun_zenith_deg:.2f} deg, azimuth {samples.sun_azimuth_deg:.2f} deg; "
-                f"{int(samples.sky_mask.sum())} sky pixels; {len(samples.samples)} samples"
+                f"{int(samples.sky_mask.sum())} sky pixels; {len(fitted_samples)} samples fitted, {len(heldout_samples)} held out"
             )
 
         with watch.stage("fit the atmosphere"):
-            fitted = fit_atmosphere(
-                samples.samples,
-                earth(),
-                relative=True,
-                # A photo's white balance is unknown too: a gain per channel, beside the exposure.
-                white_balance=True,
-                sizes=fit_size,
-                progress=None if quiet else (lambda step, loss, seconds: watch.say(f"fit step {step}: loss {loss:.6g} ({seconds:.1f} s)")),
+            outcome = fit_sky(
+                fitted_samples, earth(), DEFAULT_FREE, relative=True, white_balance=True, prior=EARTH_PRIOR,
+                reference_sizes=fit_size, heldout=heldout_samples, max_steps=max_steps, progress=None if quiet else (lambda message: watch.say(f"fit {message}")),
             )
-            write_fit_outputs(folder / "fitted.json", fitted, samples.samples, photo=(samples, image, camera))
-            watch.say(f"fit: loss {fitted.loss_initial:.4g} -> {fitted.loss_final:.4g} in {fitted.steps} steps; {fitted.message}")
+            write_outcome_outputs(folder / "fitted.json", outcome, fitted_samples, photo=[(samples, image, camera)])
+            for line in fit_summary_lines(outcome):
+                watch.say(line)
+            for line in nuisance_summary_lines(outcome):
+                watch.say(line)
 
         with watch.stage("precompute full-size tables (fitted, single scattering, Earth defaults)"):
-            fitted_tables = cached_tables(fitted.parameters, table_size, 4, progress=progress)
-            single_tables = cached_tables(fitted.parameters, table_size, 1, progress=progress)
+            fitted_tables = cached_tables(outcome.parameters, table_size, 4, progress=progress)
+            single_tables = cached_tables(outcome.parameters, table_size, 1, progress=progress)
             earth_tables = cached_tables(earth(), table_size, 4, progress=progress)
 
         sun_zenith = math.radians(samples.sun_zenith_deg)
         sun_azimuth = math.radians(samples.sun_azimuth_deg)
         pictures: dict[str, str] = {}
         with watch.stage("render"):
-            # The fitted sky with the photo's camera, scaled by the fitted exposure: directly comparable.
-            # The fitted exposure of the photo: one scale, or a gain per channel (white balance).
-            exposure = np.atleast_1d(np.asarray(fitted.exposure_final[0], dtype=float)) if fitted.exposure_final else np.ones(1)
+            # The fitted sky with the photo's camera, scaled by the fitted exposure and white balance
+            # (a gain per channel): directly comparable with the photo.
+            exposure = np.atleast_1d(np.asarray(outcome.exposure[0], dtype=float))
             model = render_image(fitted_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
             defaults = render_image(earth_tables, camera, sun_zenith_rad=sun_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
             photo_rgb = np.nan_to_num(image.rgb, nan=0.0, posinf=0.0, neginf=0.0)
@@ -205,8 +222,25 @@ def run_demo(
             write_render(folder / "earth_default_sky.exr", defaults)
             pictures["fitted_sky.png"] = "The fitted atmosphere as an HDR panorama (EXR beside it), sea with sky reflection and sun glint."
 
+            # The fitted atmosphere at noon beside the Earth defaults: the same camera, sun and
+            # exposure (absolute radiance, no white balance), so brightness and colour compare.
+            noon_zenith = math.radians(NOON_SUN_ZENITH_DEG)
+            noon = {
+                name: render_image(tables, camera, sun_zenith_rad=noon_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
+                for name, tables in (("fitted", fitted_tables), ("earth_default", earth_tables))
+            }
+            noon_exposure = auto_exposure(noon["earth_default"].rgb)
+            write_png(folder / "noon_fitted_vs_earth.png",
+                      _side_by_side([tonemap_to_srgb8(noon[name].rgb, noon_exposure) for name in ("fitted", "earth_default")]))
+            for name, result in noon.items():  # each EXR with its PNG at the shared exposure
+                write_render(folder / f"noon_{name}.exr", result, noon_exposure)
+            pictures["noon_fitted_vs_earth.png"] = (
+                f"Noon (sun at zenith {NOON_SUN_ZENITH_DEG:g} deg, Venice at an equinox): the fitted atmosphere (left) beside the "
+                "Earth defaults (right), the photo's panorama camera, one exposure for both (EXRs: noon_fitted.exr, noon_earth_default.exr)."
+            )
+
             orbit_camera = Camera("pinhole", 960, 540, fov_deg=50.0, yaw_deg=0.0, pitch_deg=-90.0)
-            radius = fitted.parameters.bottom_radius_m
+            radius = outcome.parameters.bottom_radius_m
             orbit = render_image(
                 fitted_tables,
                 orbit_camera,
@@ -226,16 +260,39 @@ def run_demo(
             write_png(folder / "single_vs_multiple.png", _side_by_side([tonemap_to_srgb8(pair.single.rgb, shared_exposure), tonemap_to_srgb8(pair.multiple.rgb, shared_exposure)]))
             pictures["single_vs_multiple.png"] = "The sunset with single scattering only (left) and with 4 orders (right), same exposure."
             pictures["mask.png"] = "The sky mask: masked pixels tinted by reason (below the horizon, non-sky, sun), samples as green dots."
-            pictures["fitted.convergence.png"] = "Fit convergence: loss per step."
-            pictures["fitted.residual.png"] = "Fit residuals."
+            pictures["fitted.convergence.png"] = "Fit convergence: the objective per solver step, per stage."
+            pictures["fitted.residual.png"] = "Fit residuals on the fitted samples; the photo, the fitted sky with the same camera, their difference."
 
         report = json.loads((folder / "fitted.report.json").read_text())
-        write_text_atomic(folder / "index.html", _index_html(report, pictures, watch.seconds, fitted_tables.timings_s))
+        write_text_atomic(folder / "index.html", _index_html(report, pictures, watch.seconds))
     watch.say(f"done: open {output / 'index.html'}")
     return output / "index.html"
 
 
-def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str, float], table_seconds: dict[str, float]) -> str:
+def _percent_per_channel(rms: dict[str, float] | None) -> str:
+    """'R 8.1 %, G 7.0 %, B 9.3 %' from a relative RMS per channel."""
+    return ", ".join(f"{channel} {100 * value:.1f} %" for channel, value in (rms or {}).items())
+
+
+def fit_summary_lines(outcome) -> list[str]:
+    """What the demo prints of its fit: convergence, the error on fitted and held-out samples, each quantity in its range."""
+    from fit.quantities import QUANTITIES
+
+    lines = [f"fit {'converged' if outcome.converged else 'did NOT converge'} in {outcome.steps} steps ({outcome.wall_s:.1f} s): {outcome.message}",
+             f"relative RMS on the fitted samples: {_percent_per_channel(outcome.rel_rms_final)}"]
+    if outcome.heldout is not None:
+        lines.append(f"relative RMS on the {outcome.heldout['n_samples']} held-out samples: {_percent_per_channel(outcome.heldout['rel_rms'])}")
+    for name in outcome.free:
+        quantity = QUANTITIES[name]
+        low, high = quantity.clear_sky_range
+        verdict = "inside" if quantity.is_clear_sky(outcome.quantities[name]) else "OUTSIDE"
+        lines.append(f"{name} = {outcome.quantities[name]:.4g} +- {outcome.std_errors[name]:.2g} {quantity.unit} "
+                     f"({verdict} the clear-sky range {low:g} .. {high:g}; determined by {outcome.determined_by[name]['by']})")
+    return lines
+
+
+def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str, float]) -> str:
+    """The demo's page from the fit's report (fit.report.outcome_report), the pictures and the stage timings."""
     def cell(value) -> str:
         if isinstance(value, float):
             return f"{value:.6g}"
@@ -245,33 +302,33 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
             return ", ".join(f"{html.escape(str(k))}: {cell(v)}" for k, v in value.items())
         return html.escape(str(value))
 
+    def percent(rms: dict | None) -> str:
+        return html.escape(_percent_per_channel(rms)) if rms else ""
+
     rows = []
-    fitted = report.get("fitted_values", {})
-    initial = report.get("initial_values", {})
-    errors = report.get("std_error", {})
-    plausibility = report.get("plausibility", {})
-
-    def earth_range(key: str) -> str:
-        entry = plausibility.get(key.split("[", 1)[0])  # 'ground_albedo[*]' -> 'ground_albedo'
-        if entry is None:
-            return ""
-        low, high = entry["earth_range"]
-        verdict = "yes" if entry["plausible"] else "<b>no</b>"
-        return f"{verdict} ({low:g} to {high:g})"
-
-    for key in report.get("free", []):
+    for name, entry in report.get("quantities", {}).items():
+        low, high = entry["clear_sky_range"]
+        verdict = "yes" if entry["inside_clear_sky_range"] else "<b>no</b>"
         rows.append(
-            f"<tr><td>{html.escape(key)}</td><td>{cell(initial.get(key, ''))}</td><td>{cell(fitted.get(key, ''))}</td>"
-            f"<td>{cell(errors.get(key, ''))}</td><td>{earth_range(key)}</td></tr>"
+            f"<tr><td>{html.escape(name)}</td><td>{html.escape(entry['unit'])}</td><td>{cell(entry['initial'])}</td>"
+            f"<td>{cell(entry['value'])}</td><td>{cell(entry['std_error'])}</td><td>{verdict} ({low:g} to {high:g})</td>"
+            f"<td>{html.escape(entry['determined_by'])}</td></tr>"
         )
-    for key in ("aerosol_optical_depth_550nm", "mie_single_scattering_albedo", "rayleigh_optical_depth_550nm"):
-        if key in plausibility:
-            rows.append(f"<tr><td>{html.escape(key)} (derived)</td><td></td><td>{cell(plausibility[key]['value'])}</td><td></td><td>{earth_range(key)}</td></tr>")
-    summary = "".join(
-        f"<tr><td>{html.escape(name)}</td><td>{cell(report.get(name, ''))}</td></tr>"
-        for name in ("loss_initial", "loss_final", "rel_rms_initial", "rel_rms_final", "steps", "wall_s", "converged", "message", "conversion_method", "aerosol_optical_depth_550nm")
-        if name in report
-    )
+    heldout = report.get("heldout") or {}
+    summary_rows = [
+        ("converged", cell(report.get("converged"))),
+        ("message", cell(report.get("message"))),
+        ("relative RMS per channel, fitted samples (start)", percent(report.get("rel_rms_initial"))),
+        ("relative RMS per channel, fitted samples", percent(report.get("rel_rms_final"))),
+        (f"relative RMS per channel, {heldout.get('n_samples', 0)} held-out samples (never fitted)", percent(heldout.get("rel_rms"))),
+        ("fitted samples", cell(report.get("n_samples"))),
+        ("solver steps", cell(report.get("steps"))),
+        ("reference tables", cell(report.get("settings", {}).get("reference_sizes"))),
+        ("model agreement with the reference tables", cell(report.get("model_agreement_with_reference_tables"))),
+        ("exposure and white balance", cell(report.get("gains"))),
+        ("fit wall time (s)", cell(report.get("wall_s"))),
+    ]
+    summary = "".join(f"<tr><td>{html.escape(name)}</td><td>{value}</td></tr>" for name, value in summary_rows)
     timings = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.1f}</td></tr>" for k, v in stage_seconds.items())
     figures = "".join(
         f'<figure><img src="{html.escape(name)}" style="max-width:100%"><figcaption>{html.escape(text)}</figcaption></figure>'
@@ -282,11 +339,13 @@ def _index_html(report: dict, pictures: dict[str, str], stage_seconds: dict[str,
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:2px 8px}} figure{{margin:1.5em 0}}</style></head>
 <body><h1>atmos-warp demo: a sunset photo, its fitted atmosphere, the planet</h1>
 <p>Photo: venice_sunset_1k.exr (Greg Zaal, Poly Haven, CC0). Fitted parameters: <a href="fitted.json">fitted.json</a>, report: <a href="fitted.report.json">fitted.report.json</a>.</p>
-<h2>Fitted parameters (1-sigma from the Gauss-Newton approximation)</h2>
-<table><tr><th>key</th><th>start</th><th>fitted</th><th>std error</th><th>seen in clear Earth skies?</th></tr>{''.join(rows)}</table>
-<p>Relative colours of one photo constrain some parameters poorly (and a photo's processing shapes its sky): a good
-fit can still land outside what real skies show; the last column says where.</p>
-<h2>Fit</h2><table>{summary}</table>
+<h2>Fit</h2>
+<p>The quantities engine: exact single scattering plus the reference tables' higher orders, Levenberg-Marquardt with
+clear-sky priors (Gaussian, 95 % inside each range), the photo's exposure and white balance solved beside them. A share of
+the samples is held out: the fitted atmosphere's error on them is the error on sky it never saw.</p>
+<table>{summary}</table>
+<h2>Fitted quantities (1-sigma from the Gauss-Newton approximation)</h2>
+<table><tr><th>quantity</th><th>unit</th><th>start</th><th>fitted</th><th>std error</th><th>inside the clear-sky range?</th><th>determined by</th></tr>{''.join(rows)}</table>
 <h2>Pictures</h2>{figures}
 <h2>Timings (s)</h2><table>{timings}</table>
 </body></html>
@@ -305,5 +364,6 @@ def add_subcommands(commands) -> None:
     p.add_argument("-o", "--output", type=output_path, default=Path("out/demo"), help="output folder (default out/demo)")
     p.add_argument("--photo", type=Path, default=BUNDLED_PHOTO, help="an equirectangular sky photo (default: the bundled one)")
     p.add_argument("--table-size", default="bruneton", help="table sizes of the pictures (default bruneton)")
-    p.add_argument("--fit-size", default="small", help="table sizes during the fit (default small)")
+    p.add_argument("--fit-size", default="bruneton",
+                   help="reference tables the fit's answer is decided on (default bruneton; the solver's own are tiny and small)")
     p.set_defaults(handler=command_demo)

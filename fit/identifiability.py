@@ -101,11 +101,18 @@ def undetermined_coordinates(data_jacobian: np.ndarray, names: Sequence[str]) ->
     """The names of the solver coordinates that the data residuals do not depend on.
 
     For a least-squares engine whose residuals F are already in units of their noise (the
-    quantities engine's F = r / sigma), chi^2 = |F|^2 and a unit move of coordinate i changes
-    it by about |dF/dz_i|^2: the squared norm of the Jacobian's column over the data rows (the
-    prior's rows excluded: a prior determines nothing about the data). Below
-    `CHI2_PER_UNIT_FLOOR` the data do not determine the coordinate. A NaN column is a failure
-    of the model, reported as such by the solver, not a flat direction.
+    quantities engine's F = r / sigma), chi^2 = |F|^2 and a move s_i of coordinate i changes
+    it by about s_i^2 |dF/dz_i|^2: the squared norm of the Jacobian's column over the data rows
+    (the prior's rows excluded: a prior determines nothing about the data). The move is the
+    coordinate's own scale, `fit.quantities.Quantity.largest_step` (an e-fold of a log quantity,
+    a quarter of the range of a linear one: 3 km of H_R, whose coordinate is in metres; a move
+    of 1 m would make a well-determined H_R look flat on a photo's small solid-angle weights),
+    1 for coordinates that are not quantities (the nuisances). Below `CHI2_PER_UNIT_FLOOR` the
+    data do not determine the coordinate. A NaN column is a failure of the model, reported as
+    such by the solver, not a flat direction.
     """
-    chi2_per_unit = np.sum(np.square(np.asarray(data_jacobian, dtype=np.float64)), axis=0)
-    return [name for name, value in zip(names, chi2_per_unit) if value < CHI2_PER_UNIT_FLOOR]
+    from .quantities import QUANTITIES
+
+    scales = np.array([QUANTITIES[name].largest_step if name in QUANTITIES else 1.0 for name in names])
+    chi2_per_move = np.sum(np.square(np.asarray(data_jacobian, dtype=np.float64)), axis=0) * scales**2
+    return [name for name, value in zip(names, chi2_per_move) if value < CHI2_PER_UNIT_FLOOR]

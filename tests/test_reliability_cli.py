@@ -425,15 +425,18 @@ def test_every_photo_mask_beside_the_fit_is_checked(capsys, work):
 
 
 def test_quantities_engine_names_what_the_samples_do_not_determine(capsys, work):
-    """Samples all below the horizon seen from the ground: no quantity changes them (exit 3, nothing written)."""
+    """Samples all below the horizon seen from the ground: the ground albedo does not change them (exit 3, nothing written).
+
+    (The other quantities do, through the tables' values for those rays; a move of each
+    quantity's own scale counts, fit.identifiability.undetermined_coordinates.)"""
     below = work / "below.csv"
     rows = "".join(f"{100 + 3 * i},{17 * i % 360},40,{0.01 + 0.001 * i},0.02,0.04\n" for i in range(20))
     below.write_text(SAMPLES_HEADER + rows)
     before = snapshot(work)
     code, err = run_cli(capsys, "fit", below, "--engine", "quantities", "--coarse-size", "tiny", "--table-size", "small",
-                        "--free", "rayleigh_scale_height_m", "--prior", "none", "-o", work / "f.json")
+                        "--free", "ground_albedo", "--prior", "none", "-o", work / "f.json")
     assert code == 3, err
-    assert "not determined: rayleigh_scale_height_m have no effect" in err
+    assert "not determined: ground_albedo have no effect" in err
     assert "converged" not in err
     assert {k: v for k, v in snapshot(work).items() if not k.startswith("cache")} == {k: v for k, v in before.items() if not k.startswith("cache")}
 
@@ -443,3 +446,13 @@ def test_a_zero_jacobian_column_is_undetermined_and_a_nan_one_is_not():
 
     jacobian = np.array([[1.0, 0.0, np.nan], [2.0, 1e-5, np.nan]])
     assert undetermined_coordinates(jacobian, ["a", "b", "c"]) == ["b"]
+
+
+def test_a_quantity_in_metres_is_judged_by_a_move_of_its_own_scale():
+    """H_R's coordinate is in metres: 1e-4 chi per metre (a photo's solid-angle weights) is 0.3 chi per 3 km, determined."""
+    from fit.identifiability import undetermined_coordinates
+    from fit.quantities import QUANTITIES
+
+    jacobian = np.array([[1e-4, 1e-4], [0.0, 0.0]])
+    assert QUANTITIES["rayleigh_scale_height_m"].largest_step == 3000.0
+    assert undetermined_coordinates(jacobian, ["rayleigh_scale_height_m", "heading_offset_group_0"]) == ["heading_offset_group_0"]
