@@ -99,13 +99,17 @@ DEMO_FILES = (
 )
 #: The share of the photo's samples the fit never sees; the demo reports its error on them.
 HOLDOUT_FRACTION = 0.2
+#: The reference tables the demo's fit decides on: `small` keeps the demo to minutes on 2 cores
+#: (each refresh at Bruneton's size computes his tables under the tape, minutes at 5 wavelengths);
+#: `--fit-size bruneton` gives the accurate answer (README, demo section).
+DEMO_FIT_SIZE = "small"
 #: The noon of the pictures: the sun at Venice (45.4 deg N) at noon at an equinox, zenith = latitude.
 NOON_SUN_ZENITH_DEG = 45.4
 
 
 def check_demo_request(output: Path, photo: Path, table_size: str, fit_size: str, quiet: bool) -> None:
     """Everything the demo can refuse, before its first stage: the folder, the photo, both table sizes."""
-    from atmos_warp.parameters import earth
+    from fit.photo import photo_model_parameters
 
     from .options import check_tables_fit
     from .outputs import check_paths
@@ -113,15 +117,15 @@ def check_demo_request(output: Path, photo: Path, table_size: str, fit_size: str
     check_paths({"--photo": photo}, {}, {"-o": (output, lambda name: name in DEMO_FILES)})
     if not photo.exists():
         raise InputFileError(f"demo photo {photo} does not exist")
-    check_tables_fit(table_size, earth(), 4, "--table-size", quiet=quiet)
-    check_tables_fit(fit_size, earth(), 4, "--fit-size", requires_grad=True, quiet=True)
+    check_tables_fit(table_size, photo_model_parameters(), 4, "--table-size", quiet=quiet)
+    check_tables_fit(fit_size, photo_model_parameters(), 4, "--fit-size", requires_grad=True, quiet=True)
 
 
 def run_demo(
     output: Path,
     photo: Path = BUNDLED_PHOTO,
     table_size: str = "bruneton",
-    fit_size: str = "bruneton",
+    fit_size: str = DEMO_FIT_SIZE,
     quiet: bool = False,
     n_samples: int = 500,
     holdout_fraction: float = HOLDOUT_FRACTION,
@@ -132,12 +136,13 @@ def run_demo(
     The fit is the quantities engine (fit/least_squares.py): aerosol optical depth, Angstrom
     exponent, single-scattering albedo, g, both scale heights and the ground albedo, with the
     clear-sky priors of fit/quantities.py, an unknown exposure and white balance (a photo's
-    colours are the camera's), its answer decided on `fit_size` reference tables; a random
+    colours are the camera's), at `fit.photo.PHOTO_MODEL_WAVELENGTHS_NM`, its answer decided on
+    `fit_size` reference tables; a random
     `holdout_fraction` of the samples is held out and predicted. `max_steps`: per solve (the
     fast test's few steps check the plumbing, not the answer).
     """
     from fit.least_squares import fit_sky
-    from fit.photo import photo_to_samples, save_mask_png
+    from fit.photo import photo_model_parameters, photo_to_samples, save_mask_png
     from fit.quantities import DEFAULT_FREE, EARTH_PRIOR
     from fit.report import nuisance_summary_lines, write_outcome_outputs
     from fit.samples import split_holdout
@@ -148,9 +153,11 @@ def run_demo(
 
     from atmos_warp.atomic_io import staged_folder, write_text_atomic
     from atmos_warp.cache import cached_tables
-    from atmos_warp.parameters import earth
     from atmos_warp.precompute import print_progress
 
+    # Bruneton's Earth at the wavelengths that give a photo's colours (fit/photo.py): the fit's
+    # start and the defaults every picture compares with.
+    earth_defaults = photo_model_parameters()
     watch = Stopwatch(quiet)
     output = Path(output)
     check_demo_request(output, Path(photo), table_size, fit_size, quiet)
@@ -173,7 +180,7 @@ def run_demo(
 
         with watch.stage("fit the atmosphere"):
             outcome = fit_sky(
-                fitted_samples, earth(), DEFAULT_FREE, relative=True, white_balance=True, prior=EARTH_PRIOR,
+                fitted_samples, earth_defaults, DEFAULT_FREE, relative=True, white_balance=True, prior=EARTH_PRIOR,
                 reference_sizes=fit_size, heldout=heldout_samples, max_steps=max_steps, progress=None if quiet else (lambda message: watch.say(f"fit {message}")),
             )
             write_outcome_outputs(folder / "fitted.json", outcome, fitted_samples, photo=[(samples, image, camera)])
@@ -185,7 +192,7 @@ def run_demo(
         with watch.stage("precompute full-size tables (fitted, single scattering, Earth defaults)"):
             fitted_tables = cached_tables(outcome.parameters, table_size, 4, progress=progress)
             single_tables = cached_tables(outcome.parameters, table_size, 1, progress=progress)
-            earth_tables = cached_tables(earth(), table_size, 4, progress=progress)
+            earth_tables = cached_tables(earth_defaults, table_size, 4, progress=progress)
 
         sun_zenith = math.radians(samples.sun_zenith_deg)
         sun_azimuth = math.radians(samples.sun_azimuth_deg)
@@ -229,7 +236,7 @@ def run_demo(
                 name: render_image(tables, camera, sun_zenith_rad=noon_zenith, sun_azimuth_rad=sun_azimuth, camera_altitude_m=2.0, ground="water")
                 for name, tables in (("fitted", fitted_tables), ("earth_default", earth_tables))
             }
-            noon_exposure = auto_exposure(noon["earth_default"].rgb)
+            noon_exposure = min(auto_exposure(result.rgb) for result in noon.values())  # the brighter sky sets it
             write_png(folder / "noon_fitted_vs_earth.png",
                       _side_by_side([tonemap_to_srgb8(noon[name].rgb, noon_exposure) for name in ("fitted", "earth_default")]))
             for name, result in noon.items():  # each EXR with its PNG at the shared exposure
@@ -364,6 +371,6 @@ def add_subcommands(commands) -> None:
     p.add_argument("-o", "--output", type=output_path, default=Path("out/demo"), help="output folder (default out/demo)")
     p.add_argument("--photo", type=Path, default=BUNDLED_PHOTO, help="an equirectangular sky photo (default: the bundled one)")
     p.add_argument("--table-size", default="bruneton", help="table sizes of the pictures (default bruneton)")
-    p.add_argument("--fit-size", default="bruneton",
-                   help="reference tables the fit's answer is decided on (default bruneton; the solver's own are tiny and small)")
+    p.add_argument("--fit-size", default=DEMO_FIT_SIZE,
+                   help=f"reference tables the fit's answer is decided on (default {DEMO_FIT_SIZE}; bruneton: accurate, slower)")
     p.set_defaults(handler=command_demo)

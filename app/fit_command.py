@@ -190,6 +190,11 @@ def command_fit(args: argparse.Namespace) -> None:
 
         # Spectral samples: start from the Earth at exactly their wavelengths.
         initial: AtmosphereParameters = earth(samples.wavelengths_nm)
+    elif args.params is None and args.preset is None and not getattr(args, "wavelengths", None) and samples.is_rgb:
+        from fit.photo import photo_model_parameters
+
+        # Colours: the Earth at the wavelengths whose sRGB follows the sky's (fit/photo.py).
+        initial = photo_model_parameters()
     else:
         initial = load_parameters(args)
     check_sun_within_tables(samples.sun_zenith_deg, initial, _sample_location)

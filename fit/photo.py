@@ -72,6 +72,18 @@ from atmos_warp.image_reading import INTEGER_FORMATS
 from .samples import RGB_CHANNELS, SkySamples, wrap_azimuth_deg
 from atmos_warp.sun_position import sun_zenith_azimuth_deg
 
+#: The wavelengths (nm) at which a fit models the sky of an RGB photo (`photo_model_parameters`).
+#: A model's sRGB colour comes from its few wavelengths through the lambda^-3 reconstruction of
+#: atmos_warp/spectrum.py. Measured against the colour of 47 wavelengths (Bruneton's spectral
+#: Earth, 360-820 nm, `small` tables; 385 ground directions x suns at 30, 60, 80, 86.7 and 89 deg
+#: zenith): Bruneton's 680, 550, 440 nm give an R 15 % too high in the median and, after the best
+#: white balance, still 8.1 / 1.3 / 1.1 % RMS off in R / G / B across the sky, an error that
+#: changes with the sun and the view, so that neither the white balance nor the atmosphere can
+#: absorb it honestly (the bundled photo's fitted R gain was 0.63). Adding 610 and 500 nm (the
+#: orange the ozone's Chappuis band absorbs at sunset, the blue-green): 1.9 / 0.3 / 0.8 % for
+#: 5/3 of the cost; 11 wavelengths, 400-700 nm: 1.3 / 0.4 / 0.2 % for 11/3
+#: (tests/test_photo.py checks the ordering on `tiny` tables).
+PHOTO_MODEL_WAVELENGTHS_NM = (680.0, 610.0, 550.0, 500.0, 440.0)
 #: The mask rules, in the order in which they claim a pixel (see the module text).
 REASONS = ("nonfinite", "outside_camera", "user_mask", "below_horizon", "sun_disc", "clipped", "non_sky")
 #: The sun's apparent angular radius, degrees.
@@ -709,6 +721,13 @@ def stratified_patch_choice(
 
 # ----------------------------------------------------------------------------------------------
 # The whole pipeline
+
+
+def photo_model_parameters():
+    """Bruneton's Earth at `PHOTO_MODEL_WAVELENGTHS_NM`: the start of a photo's fit when no parameters are given."""
+    from atmos_warp.parameters import earth
+
+    return earth(PHOTO_MODEL_WAVELENGTHS_NM)
 
 
 def normalised_image_radius(pixels: np.ndarray, width: int, height: int) -> np.ndarray:

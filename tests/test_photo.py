@@ -322,3 +322,32 @@ def test_the_same_seed_gives_the_same_samples():
     again = photo_to_samples(rgb, SMALL, sun_zenith_deg=60.0, sun_azimuth_deg=90.0, n_samples=80, rng_seed=4, group=2)
     np.testing.assert_array_equal(first.samples.values, again.samples.values)
     assert np.all(first.samples.group == 2)
+
+
+def test_the_photo_model_wavelengths_give_the_sky_colour_of_47_closer_than_brunetons_three():
+    """fit.photo.PHOTO_MODEL_WAVELENGTHS_NM: the sRGB of the sky from a few wavelengths against that of 47.
+
+    The colour error left after the best white balance (a constant gain per channel) is what a
+    photo fit cannot absorb; its R part is several times smaller with the five wavelengths."""
+    from atmos_warp.lookups import TableLookup
+    from atmos_warp.parameters import preset
+    from atmos_warp.precompute import precompute_tables
+    from atmos_warp.spectrum import spectral_radiance_to_linear_srgb
+    from fit.photo import PHOTO_MODEL_WAVELENGTHS_NM
+
+    spectral = preset("earth-spectral")
+    wavelengths = np.asarray(spectral.wavelengths_nm)
+    view, azimuth, sun = (a.ravel() for a in np.meshgrid(np.radians(np.arange(2.0, 90.0, 8.0)), np.radians(np.arange(0.0, 181.0, 30.0)),
+                                                         np.radians([30.0, 60.0, 80.0, 86.7]), indexing="ij"))
+    radiance = np.asarray(TableLookup(precompute_tables(spectral, "tiny", 4)).sky_radiance(np.zeros(view.size), view, sun, azimuth)[0])
+    truth = spectral_radiance_to_linear_srgb(radiance, wavelengths)
+
+    def error_after_white_balance(chosen):
+        picked = [int(np.argmin(np.abs(wavelengths - w))) for w in chosen]
+        assert np.allclose(wavelengths[picked], chosen)
+        log_ratio = np.log(spectral_radiance_to_linear_srgb(radiance[:, picked], wavelengths[picked]) / truth)
+        return np.sqrt(np.mean((log_ratio - log_ratio.mean(axis=0)) ** 2, axis=0))
+
+    three, five = error_after_white_balance((680.0, 550.0, 440.0)), error_after_white_balance(PHOTO_MODEL_WAVELENGTHS_NM)
+    assert five[0] < 0.4 * three[0] and five[0] < 0.035, (three, five)
+    assert np.all(five < 0.035), five
