@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from app.demo import BUNDLED_PHOTO, DEMO_FILES, fit_summary_lines, run_demo
 
@@ -65,3 +66,19 @@ def test_the_printed_summary_says_converged_held_out_and_ranges():
     assert lines[2] == "relative RMS on the 40 held-out samples: R 9.0 %, G 8.0 %, B 10.0 %"
     assert "mie_phase_g = 0.9" in lines[3] and "OUTSIDE the clear-sky range 0.6 .. 0.8" in lines[3]
     assert "ground_albedo = 0.1" in lines[4] and "inside" in lines[4] and "determined by prior" in lines[4]
+
+
+@pytest.mark.slow
+def test_the_demos_fit_of_the_photo_is_within_ten_percent_on_fitted_and_held_out_sky_inside_the_ranges(tmp_path, monkeypatch):
+    """The demo's own fit (500 samples, `small` reference tables; pictures at `small` size to save time).
+
+    Measured 2026-12-17: 8.3 / 7.8 / 9.1 % fitted, 8.3 / 8.0 / 9.7 % held out. Issue 9 also asks
+    for convergence, which the solver does not reach in its 5 refreshes (Newton decrement 0.135):
+    see docs/fit_model_accuracy.md; the report must then say so."""
+    monkeypatch.setenv("ATMOS_WARP_CACHE", str(tmp_path / "cache"))
+    folder = run_demo(tmp_path / "demo", BUNDLED_PHOTO, table_size="small", quiet=True).parent
+    report = json.loads((folder / "fitted.report.json").read_text())
+    assert max(report["rel_rms_final"].values()) <= 0.10, report["rel_rms_final"]
+    assert max(report["heldout"]["rel_rms"].values()) <= 0.10, report["heldout"]
+    assert all(entry["inside_clear_sky_range"] for entry in report["quantities"].values()), report["quantities"]
+    assert report["message"].startswith("converged") == report["converged"]
