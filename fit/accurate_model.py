@@ -61,7 +61,10 @@ from .model import DEFAULT_ROBUST_SCALE, SkyModel, WarpSkyRadiance, prepare_obse
 from .nuisances import Nuisances
 from .quantities import QUANTITIES, NO_PRIOR, Prior, QuantityMap
 
-#: Forward-difference step in z for the coarse multiple-scattering Jacobian.
+#: Forward-difference step of the coarse multiple-scattering Jacobian, in units of each
+#: coordinate's own scale (`Quantity.largest_step`: an e-fold of a log quantity, a quarter of
+#: the range of a linear one). A step of 0.01 in z itself is 1 cm of H_R or 0.01 Pa of surface
+#: pressure, whose change of float32 tables is rounding noise (the H_R column was 270 % off).
 _JACOBIAN_STEP = 1e-2
 #: Half step (radians) of the central differences of the higher orders in azimuth (the heading offsets).
 AZIMUTH_STEP = math.radians(1.0)
@@ -281,16 +284,17 @@ class AccurateSkyModel:
         values = self._values_tuple(z)
         base = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in values])
         columns = []
-        for i in range(self.n_free):
+        for i, name in enumerate(self.free):
+            h = _JACOBIAN_STEP * QUANTITIES[name].largest_step
             step = np.zeros(z.size)
-            step[i] = _JACOBIAN_STEP
+            step[i] = h
             shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z + step)])
             if np.all(np.isfinite(shifted)):
-                columns.append((shifted - base) / _JACOBIAN_STEP)
+                columns.append((shifted - base) / h)
                 continue
             # z + step is not a valid atmosphere (a parameter past its range): the backward difference.
             shifted = self.multiple_for_jacobian.forward_numpy(*[np.asarray(v) for v in self._values_tuple(z - step)])
-            columns.append(np.nan_to_num((base - shifted) / _JACOBIAN_STEP, nan=0.0, posinf=0.0, neginf=0.0))
+            columns.append(np.nan_to_num((base - shifted) / h, nan=0.0, posinf=0.0, neginf=0.0))
         columns += [np.zeros_like(base)] * self.nuisances.size
         correction = np.asarray(self._correction_at(z, self._correction_arguments()))
         looked_up = self.multiple.forward_numpy(*[np.asarray(v) for v in values])

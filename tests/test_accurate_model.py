@@ -39,13 +39,19 @@ def test_the_multiple_scattering_lookup_is_the_sky_radiance_without_single_scatt
     assert np.all(multiple > 0.0)
 
 
-def test_the_objective_gradient_matches_central_differences_in_float64():
+def earth_sky_samples(n: int, seed: int) -> SkySamples:
+    """Earth's sky (tiny tables, 2 orders) at n random directions, each scaled by a factor in [0.9, 1.1]."""
     parameters = earth()
-    view, azimuth, sun = sample_directions(30)
+    view, azimuth, sun = sample_directions(n)
     geometry = sky_coordinates(parameters, 0.0, np.radians(view), np.radians(sun), np.radians(azimuth))
     pc = AtmospherePrecomputation(parameters, "tiny", 2).run()
-    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(1).uniform(0.9, 1.1, (30, 3))
-    samples = spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
+    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(seed).uniform(0.9, 1.1, (n, 3))
+    return spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
+
+
+def test_the_objective_gradient_matches_central_differences_in_float64():
+    parameters = earth()
+    samples = earth_sky_samples(30, seed=1)
     model = AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
     import jax
 
@@ -89,3 +95,22 @@ def test_the_jacobian_stays_finite_next_to_a_parameter_range():
     z = np.array([math.log(2.997)])  # extinction 0.00999 /m; one step up is past 1e-2
     J = model.jacobian(z)
     assert np.all(np.isfinite(J)) and np.any(J != 0.0)
+
+
+def test_the_jacobian_column_of_a_quantity_in_metres_matches_central_differences_in_float32():
+    """H_R's coordinate is in metres: the forward-difference step is 1 % of its scale (30 m), not
+    0.01 m, whose change of float32 tables is rounding noise (that column was 270 % off)."""
+    parameters = earth()
+    samples = earth_sky_samples(40, seed=2)
+    free = ("rayleigh_scale_height_m", "aerosol_optical_depth_550nm")
+    model = AccurateSkyModel(samples, parameters, free, coarse_sizes="tiny", jacobian_sizes="tiny", orders=2)
+    z = np.asarray(model.z0, dtype=np.float64)
+    J = model.jacobian(z)
+    for i, h in enumerate((100.0, 0.02)):
+        plus, minus = z.copy(), z.copy()
+        plus[i] += h
+        minus[i] -= h
+        numeric = (np.asarray(model._vector(jnp.asarray(plus), model._correction_arguments(), model.sigma))
+                   - np.asarray(model._vector(jnp.asarray(minus), model._correction_arguments(), model.sigma))) / (2 * h)
+        error = np.linalg.norm(J[:, i] - numeric) / np.linalg.norm(numeric)
+        assert error < 0.03, (free[i], error)
