@@ -14,6 +14,7 @@ from atmos_warp.errors import AtmosWarpError, OptionError
 
 from fit.plausibility import PRIORS
 from fit.quantities import DEFAULT_FREE as FREE_QUANTITIES
+from fit.nuisances import TILT_MODES
 from fit.quantities import QUANTITIES
 
 from .options import (
@@ -173,8 +174,8 @@ def command_fit(args: argparse.Namespace) -> None:
             raise OptionError(f"--prior {prior!r}: the bfgs engine knows {', '.join(PRIORS)} (files need --engine quantities)")
         if args.holdout_group is not None or args.holdout_fraction is not None:
             raise OptionError("--holdout-group and --holdout-fraction need --engine quantities")
-        if args.fit_heading_offset or args.fit_vignetting:
-            raise OptionError("--fit-heading-offset and --fit-vignetting need --engine quantities")
+        if args.fit_heading_offset or args.fit_vignetting or args.fit_tilt:
+            raise OptionError("--fit-heading-offset, --fit-tilt and --fit-vignetting need --engine quantities")
     relative = args.relative or bool(args.photo)
     if args.photo:
         if args.output is None:
@@ -267,7 +268,7 @@ def _fit_quantities(args, samples, photos, initial, free, prior, relative) -> No
     check_enough_values(fitted_samples, len(free), relative, args.white_balance, free)
     options = dict(relative=relative, white_balance=args.white_balance, prior=prior, coarse_sizes=args.coarse_size,
                    reference_sizes=args.table_size or "bruneton", orders=args.orders,
-                   heading_offset=args.fit_heading_offset, vignetting=args.fit_vignetting)
+                   heading_offset=args.fit_heading_offset, vignetting=args.fit_vignetting, tilt=args.fit_tilt)
     if args.fit_vignetting and not relative:
         raise OptionError("--fit-vignetting needs relative colours (photos, or --relative): the exposure absorbs V(r)'s constant")
     if args.evaluate:
@@ -420,6 +421,9 @@ def add_subcommands(commands) -> None:
     p.add_argument("--holdout-fraction", type=float, help="fit without a random fraction of each group's samples and report the error on them")
     p.add_argument("--fit-heading-offset", action="store_true",
                    help="quantities: also fit a heading (azimuth) offset per group, +-15 deg, prior sd 5 deg (scanners' alignment)")
+    p.add_argument("--fit-tilt", nargs="?", const="instrument", choices=TILT_MODES,
+                   help="quantities: also fit the instrument's tilt (2 angles, +-5 deg each, prior sd 2 deg), one for the whole "
+                        "instrument (default) or one per group; needs the samples' sun_azimuth_deg")
     p.add_argument("--fit-vignetting", action="store_true",
                    help="quantities: also fit a radial vignetting 1 + k2 r^2 + k4 r^4 per photo (r = 1 at the image corners)")
     p.add_argument("--orders", type=ORDERS, default=4, help=ORDERS.help("scattering orders (default 4)"))

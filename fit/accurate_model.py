@@ -29,15 +29,17 @@ the data part of the least-squares vector; the prior's z-scores are the rest
 (fit/quantities.py).
 
 Instrument nuisances (fit/nuisances.py) follow the quantities in z. A heading offset delta_g
-moves every sample's azimuth of group g: single scattering sees it exactly (nu is a JAX
-function of delta), and the higher orders, smooth in azimuth, to first order about the anchor
-delta_a where their tables are looked up:
+moves every sample's azimuth of group g, an instrument tilt (t_e, t_n) turns every view: each
+sample's pose p = (delta, t_e, t_n) gives its true mu and nu (`fit.nuisances.true_view_geometry`).
+Single scattering sees them exactly (mu and nu are JAX functions of p), and the higher orders,
+smooth in direction, to first order about the anchor p_a where their tables are looked up:
 
-    L_multiple(delta) = L_multiple(phi + delta_a) + (delta - delta_a) dL_multiple/dphi,
+    L_multiple(p) = L_multiple(p_a) + sum_k (p_k - p_a,k) dL_multiple/dp_k,
 
-dL/dphi by central differences (+-`AZIMUTH_STEP`) on the same tables (coarse ones in the solve,
-the reference ones at a refresh). `reference_evaluation` re-anchors at its point, so at a
-refresh point the model is again exact single scattering plus the reference's higher orders.
+dL/dp_k by central differences (+-`POSE_STEP`) on the same tables (coarse ones in the solve,
+the reference ones at a refresh), for the pose components that are fitted. `reference_evaluation`
+re-anchors at its point, so at a refresh point the model is again exact single scattering plus
+the reference's higher orders.
 Radial vignetting enters the log ratios as log V(r), before the closed-form exposure.
 """
 
@@ -58,13 +60,13 @@ from atmos_warp.precompute import AtmospherePrecomputation
 
 from .direct_single_scattering import DirectSingleScattering
 from .model import DEFAULT_ROBUST_SCALE, SkyModel, WarpSkyRadiance, prepare_observations
-from .nuisances import Nuisances
+from .nuisances import Nuisances, true_view_geometry
 from .quantities import QUANTITIES, NO_PRIOR, Prior, QuantityMap
 
 #: Forward-difference step in z for the coarse multiple-scattering Jacobian.
 _JACOBIAN_STEP = 1e-2
-#: Half step (radians) of the central differences of the higher orders in azimuth (the heading offsets).
-AZIMUTH_STEP = math.radians(1.0)
+#: Half step (radians) of the central differences of the higher orders in the pose (heading offsets, tilt).
+POSE_STEP = math.radians(1.0)
 
 
 def robust_residual(r, scale: float | None):
@@ -87,7 +89,8 @@ class AccurateSkyModel:
                  white_balance: bool = False, prior: Prior = NO_PRIOR, coarse_sizes="small",
                  jacobian_sizes="tiny", reference_sizes="bruneton", orders: int = 4,
                  robust_scale: float | None = DEFAULT_ROBUST_SCALE, model_wavelengths_nm=None, observations=None,
-                 precision: str = "float32", heading_offset: bool = False, vignetting: bool = False) -> None:
+                 precision: str = "float32", heading_offset: bool = False, vignetting: bool = False,
+                 tilt: str | None = None) -> None:
         obs = observations or prepare_observations(samples)
         if np.any(obs.altitude_m + initial.bottom_radius_m >= initial.top_radius_m):
             raise OptionError("sample altitude_m reaches the top of the atmosphere; a fit needs observers inside it")
@@ -97,7 +100,7 @@ class AccurateSkyModel:
         self.observations = obs
         self.initial = self.sky.initial
         self.free = tuple(free)
-        self.nuisances = Nuisances(obs, heading_offset=heading_offset, vignetting=vignetting)
+        self.nuisances = Nuisances(obs, heading_offset=heading_offset, vignetting=vignetting, tilt=tilt)
         self.n_free = len(self.free)
         self.size = self.n_free + self.nuisances.size
         #: The names of all of z's coordinates: the quantities, then the nuisances.
@@ -111,12 +114,11 @@ class AccurateSkyModel:
         geometry = self.sky.geometry
         keys = self.quantities.touched_keys
         self.single = DirectSingleScattering(self.initial, geometry)
-        # The heading offsets' anchor: each sample's offset (radians) at which the tables are looked up.
-        self.heading_anchor = np.zeros(obs.n_samples)
+        # The pose's anchor: each sample's pose (n, 3), radians, at which the tables are looked up.
+        self.pose_anchor = np.zeros((obs.n_samples, 3))
         self.geometry = geometry
-        view, sun = np.radians(obs.view_zenith_deg), np.radians(obs.sun_zenith_deg)
-        self._azimuth_rad = np.radians(obs.azimuth_deg)
-        self._cos_cos, self._sin_sin = np.cos(view) * np.cos(sun), np.sin(view) * np.sin(sun)
+        self._angles = (np.radians(obs.view_zenith_deg), np.radians(obs.azimuth_deg), np.radians(obs.sun_zenith_deg),
+                        self.nuisances.sun_azimuth_rad())
         self.multiple = WarpSkyRadiance(self.initial, keys, self._lookup_geometry(), coarse_sizes, orders, precision, lookup="multiple")
         self.multiple_for_jacobian = WarpSkyRadiance(self.initial, keys, geometry, jacobian_sizes, orders, precision, lookup="multiple")
         self.correction = np.ones((obs.n_samples, self.initial.n_wavelengths))
@@ -157,7 +159,7 @@ class AccurateSkyModel:
     # ------------------------------------------------------------------ radiance and residuals
     def _correction_arguments(self):
         return tuple(jnp.asarray(x) for x in (self.correction, self.correction_slope, self.correction_anchor, self.correction_direction,
-                                              self.gradient_shift, self.heading_anchor))
+                                              self.gradient_shift, self.pose_anchor))
 
     @staticmethod
     def _correction_at(z, correction):
@@ -165,47 +167,67 @@ class AccurateSkyModel:
         ratio, slope, anchor, direction = correction[:4]
         return ratio * jnp.exp(slope * jnp.dot(z - anchor, direction))
 
-    # ------------------------------------------------------------------ the heading offsets' geometry
-    def nu(self, z) -> jax.Array:
-        """cos(view-sun angle) of every sample at z's heading offsets (n,), as `sky_coordinates` at offset 0."""
-        phi = self._azimuth_rad + self.nuisances.azimuth_offset_rad(jnp.asarray(z)[self.n_free:])
-        return jnp.clip(self._cos_cos + self._sin_sin * jnp.cos(phi), -1.0, 1.0)
+    # ------------------------------------------------------------------ the instrument pose's geometry
+    def view_geometry(self, z) -> tuple[jax.Array, jax.Array]:
+        """(mu, nu) of every sample at z's pose (heading offsets, tilt), as `sky_coordinates` at pose 0."""
+        mu, nu, _, _ = true_view_geometry(*self._angles, self.nuisances.pose(jnp.asarray(z)[self.n_free:]))
+        return mu, nu
 
-    def _geometry_at_offsets(self, offsets) -> tuple[np.ndarray, ...]:
-        obs = self.observations
-        return sky_coordinates(self.initial, obs.altitude_m, np.radians(obs.view_zenith_deg), np.radians(obs.sun_zenith_deg),
-                               self._azimuth_rad + offsets)
+    def geometry_at_pose(self, pose, observations=None) -> tuple[np.ndarray, ...]:
+        """(r, mu, mu_s, nu) of the samples (or other `observations`) at a pose (n, 3) (numpy)."""
+        obs = self.observations if observations is None else observations
+        angles = (np.radians(obs.view_zenith_deg), np.radians(obs.azimuth_deg), np.radians(obs.sun_zenith_deg),
+                  self.nuisances.sun_azimuth_rad(obs))
+        _, _, view_zenith, azimuth = (np.asarray(x) for x in true_view_geometry(*angles, np.asarray(pose, dtype=np.float64)))
+        return sky_coordinates(self.initial, obs.altitude_m, view_zenith, angles[2], azimuth)
+
+    def _pose_steps(self) -> list[np.ndarray]:
+        """The pose steps of the central differences: +-POSE_STEP in each moving pose component."""
+        steps = []
+        for k in self.nuisances.moving_pose:
+            for sign in (1.0, -1.0):
+                step = np.zeros(3)
+                step[k] = sign * POSE_STEP
+                steps.append(step)
+        return steps
 
     def _lookup_geometry(self) -> tuple[np.ndarray, ...]:
-        """The coarse tables' lookup points: the samples at the anchor, and with heading offsets also at +-AZIMUTH_STEP."""
-        if not self.nuisances.heading_offset:
+        """The coarse tables' lookup points: the samples at the anchor, and at +-POSE_STEP in each moving pose component."""
+        if not self.nuisances.moving_pose:
             return self.geometry
-        shifted = [self._geometry_at_offsets(self.heading_anchor + step) for step in (AZIMUTH_STEP, -AZIMUTH_STEP)]
+        shifted = [self.geometry_at_pose(self.pose_anchor + step) for step in self._pose_steps()]
         return tuple(np.concatenate(parts) for parts in zip(self.geometry, *shifted))
 
-    def anchor_headings(self, z) -> None:
-        """Look the tables up at z's heading offsets from now on (`geometry`; the cached coarse runs are forgotten)."""
-        if not self.nuisances.heading_offset:
+    def anchor_pose(self, z) -> None:
+        """Look the tables up at z's pose from now on (`geometry`; the cached coarse runs are forgotten)."""
+        if not self.nuisances.moving_pose:
             return
-        self.heading_anchor = np.asarray(self.nuisances.azimuth_offset_rad(np.asarray(z, dtype=np.float64)[self.n_free:]), dtype=np.float64)
-        self.geometry = self._geometry_at_offsets(self.heading_anchor)
+        self.pose_anchor = np.asarray(self.nuisances.pose(np.asarray(z, dtype=np.float64)[self.n_free:]), dtype=np.float64)
+        self.geometry = self.geometry_at_pose(self.pose_anchor)
         self.multiple.set_geometry(self._lookup_geometry())
         self.multiple_for_jacobian.set_geometry(self.geometry)
 
     def _split_multiple(self, looked_up):
-        """(higher orders at the anchor, their derivative in azimuth) from the coarse lookups (n or 3n rows)."""
+        """(higher orders at the anchor (n, C), their derivatives in the moving pose components (K, n, C) or None)."""
         n = self.observations.n_samples
-        if not self.nuisances.heading_offset:
+        if not self.nuisances.moving_pose:
             return looked_up, None
-        return looked_up[:n], (looked_up[n:2 * n] - looked_up[2 * n:]) / (2.0 * AZIMUTH_STEP)
+        K = len(self.nuisances.moving_pose)
+        slopes = [(looked_up[(1 + 2 * k) * n:(2 + 2 * k) * n] - looked_up[(2 + 2 * k) * n:(3 + 2 * k) * n]) / (2.0 * POSE_STEP)
+                  for k in range(K)]
+        return looked_up[:n], (jnp.stack(slopes) if isinstance(looked_up, jax.Array) else np.stack(slopes))
 
-    def _multiple_at(self, z, looked_up, heading_anchor):
-        """The coarse higher orders at z's heading offsets: first order about the anchor (module text)."""
-        multiple, slope = self._split_multiple(looked_up)
-        if slope is None:
+    def _pose_change(self, z, pose_anchor):
+        """z's pose minus the anchor in the moving components, (K, n)."""
+        change = self.nuisances.pose(jnp.asarray(z)[self.n_free:]) - pose_anchor
+        return jnp.stack([change[:, k] for k in self.nuisances.moving_pose])
+
+    def _multiple_at(self, z, looked_up, pose_anchor):
+        """The coarse higher orders at z's pose: first order about the anchor (module text)."""
+        multiple, slopes = self._split_multiple(looked_up)
+        if slopes is None:
             return multiple
-        delta = self.nuisances.azimuth_offset_rad(jnp.asarray(z)[self.n_free:]) - heading_anchor
-        return multiple + delta[:, None] * slope
+        return multiple + jnp.sum(self._pose_change(z, pose_anchor)[..., None] * slopes, axis=0)
 
     def coarse_multiple_numpy(self, values) -> np.ndarray:
         """The coarse tables' higher orders at the anchor, (n, C) (numpy values of the touched keys)."""
@@ -213,9 +235,11 @@ class AccurateSkyModel:
 
     # ------------------------------------------------------------------ radiance and residuals
     def single_radiance(self, z) -> jax.Array:
-        """Exact single scattering at z (its quantities and heading offsets), (n, C)."""
-        nu = self.nu(z) if self.nuisances.heading_offset else None
-        return self.single.radiance(self.kernel_values(z), nu)
+        """Exact single scattering at z (its quantities and the instrument's pose), (n, C)."""
+        if not self.nuisances.moving_pose:
+            return self.single.radiance(self.kernel_values(z))
+        mu, nu = self.view_geometry(z)
+        return self.single.radiance(self.kernel_values(z), nu, mu if self.nuisances.tilt is not None else None)
 
     def radiance(self, z, correction=None) -> jax.Array:
         values = self.kernel_values(z)
@@ -294,14 +318,13 @@ class AccurateSkyModel:
         columns += [np.zeros_like(base)] * self.nuisances.size
         correction = np.asarray(self._correction_at(z, self._correction_arguments()))
         looked_up = self.multiple.forward_numpy(*[np.asarray(v) for v in values])
-        multiple = np.asarray(self._multiple_at(z, looked_up, self.heading_anchor))
+        multiple = np.asarray(self._multiple_at(z, looked_up, self.pose_anchor))
         d_multiple = np.stack(columns, axis=-1) * (correction * self.jacobian_correction)[..., None]
         d_multiple += (multiple * correction * self.correction_slope)[..., None] * self.correction_direction
-        slope = self._split_multiple(looked_up)[1]
-        for j, coordinate in enumerate(self.nuisances.coordinates):  # the higher orders' azimuth derivative, per group
-            if coordinate.kind == "heading_offset":
-                in_group = (self.observations.group_index == coordinate.position)[:, None]
-                d_multiple[..., self.n_free + j] += np.where(in_group, slope * correction, 0.0)
+        slopes = self._split_multiple(looked_up)[1]
+        if slopes is not None:  # the higher orders' pose derivatives, through each sample's pose in the nuisances
+            d_pose = np.asarray(jax.jacfwd(lambda zn: self._pose_change(jnp.concatenate([z[:self.n_free], zn]), 0.0))(z[self.n_free:]))
+            d_multiple[..., self.n_free:] += np.einsum("knj,knc->ncj", d_pose, np.asarray(slopes) * correction)
         d_single = np.asarray(jax.jacfwd(self._jit_single)(z))
         radiance = jnp.asarray(np.asarray(self._jit_single(z)) + multiple * correction)
         d_radiance = jnp.asarray(np.moveaxis(d_single + d_multiple, -1, 0))  # (P, n, C)
@@ -325,13 +348,13 @@ class AccurateSkyModel:
         With `gradient`, the tables are computed under the tape and the result also holds the
         reference model's objective and its exact gradient in z ("objective", "gradient": single
         scattering and the prior by JAX, the tables' higher orders by one backward pass, their
-        azimuth derivative for the heading offsets by central differences), at the noise level
+        pose derivatives for the heading offsets and tilt by central differences), at the noise level
         `sigma` (default: the reference model's residual RMS there; "sigma"). The lookups are
-        re-anchored at z's heading offsets first (`anchor_headings`).
+        re-anchored at z's pose first (`anchor_pose`).
         """
         start = time.perf_counter()
         parameters = self.parameters(z)
-        self.anchor_headings(z)
+        self.anchor_pose(z)
         with AtmospherePrecomputation(parameters, self.reference_sizes, self.orders, requires_grad=gradient) as precomputation:
             precomputation.run()
             geometry = self.geometry
@@ -340,11 +363,10 @@ class AccurateSkyModel:
                 "multiple": precomputation.to_channels(multiple_arrays),
                 "total": precomputation.to_channels(precomputation.sky_radiance(*geometry)[0]),
             }
-            slope = np.zeros_like(out["multiple"])
-            if self.nuisances.heading_offset:
-                plus, minus = (precomputation.to_channels(precomputation.multiple_scattering_radiance(
-                    *self._geometry_at_offsets(self.heading_anchor + step))) for step in (AZIMUTH_STEP, -AZIMUTH_STEP))
-                slope = (plus - minus) / (2.0 * AZIMUTH_STEP)
+            shifted = [precomputation.to_channels(precomputation.multiple_scattering_radiance(
+                *self.geometry_at_pose(self.pose_anchor + step))) for step in self._pose_steps()]
+            slopes = np.stack([(plus - minus) / (2.0 * POSE_STEP) for plus, minus in zip(shifted[::2], shifted[1::2])]) \
+                if shifted else None
             if extra_geometry is not None:
                 out["extra_total"] = precomputation.to_channels(precomputation.sky_radiance(*extra_geometry)[0])
                 out["extra_multiple"] = precomputation.to_channels(precomputation.multiple_scattering_radiance(*extra_geometry))
@@ -356,11 +378,12 @@ class AccurateSkyModel:
                 mean_weight = float(self.observations.weights[self.observations.usable].mean())
                 out["sigma"] = sigma if sigma is not None else max(math.sqrt(float(data @ data) / dof / mean_weight), self.sigma_floor)
 
-                anchor = jnp.asarray(self.heading_anchor)
+                anchor = jnp.asarray(self.pose_anchor)
 
                 def objective(z_, multiple_):
-                    delta = self.nuisances.azimuth_offset_rad(z_[self.n_free:]) - anchor
-                    radiance = self.single_radiance(z_) + multiple_ + delta[:, None] * slope
+                    radiance = self.single_radiance(z_) + multiple_
+                    if slopes is not None:
+                        radiance = radiance + jnp.sum(self._pose_change(z_, anchor)[..., None] * slopes, axis=0)
                     F = jnp.concatenate([self.data_residuals_of_radiance(radiance, z_) / out["sigma"], self.prior_residuals(z_)])
                     return 0.5 * jnp.sum(F * F)
 

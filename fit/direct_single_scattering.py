@@ -170,23 +170,32 @@ class DirectSingleScattering:
             return jnp.asarray(values[key])
         return jnp.asarray(self.base.array(key) if key in PER_WAVELENGTH_KEYS else getattr(self.base, key))
 
-    def _geometry_with(self, nu):
-        """The padded geometry, with the samples' nu replaced by `nu` (n,) (a JAX value) if given."""
-        if nu is None:
+    def _geometry_with(self, nu, mu=None):
+        """The padded geometry, with the samples' nu (and mu) replaced by `nu` (`mu`) (n,) (JAX values) if given."""
+        if nu is None and mu is None:
             return self._geometry
-        nu = jnp.asarray(nu)
-        if self._pad:
-            nu = jnp.concatenate([nu, jnp.repeat(nu[-1:], self._pad)])
-        r, mu, mu_s, _, ground = self._geometry
+        r, mu_0, mu_s, nu_0, ground = self._geometry
+
+        def padded(x):
+            x = jnp.asarray(x)
+            return jnp.concatenate([x, jnp.repeat(x[-1:], self._pad)]) if self._pad else x
+        nu = nu_0 if nu is None else padded(nu)
+        if mu is None:
+            return (r, mu_0, mu_s, nu, ground)
+        mu = padded(mu)
+        # A tilted view may cross the horizon: RayIntersectsGround again (a flag: no derivative).
+        bottom = self._settings[0]
+        ground = jax.lax.stop_gradient((mu < 0.0) & (r * r * (mu * mu - 1.0) + bottom * bottom >= 0.0))
         return (r, mu, mu_s, nu, ground)
 
-    def optics(self, profiles: Profiles, nu=None) -> RayOptics:
+    def optics(self, profiles: Profiles, nu=None, mu=None) -> RayOptics:
         """The per-ray-point geometry and optical lengths (module text), (n, intervals + 1) each.
 
-        `nu` (n,), optional, replaces the samples' cos(view-sun angle): the fit's heading offsets
-        move it, and the derivatives follow it exactly."""
+        `nu` (n,), optional, replaces the samples' cos(view-sun angle), and `mu` their cos(view
+        zenith): the fit's heading offsets and instrument tilt move them, and the derivatives
+        follow them exactly."""
         bottom, top, sun_radius, intervals, subdivisions, sun_intervals = self._settings
-        geometry = self._geometry_with(nu)
+        geometry = self._geometry_with(nu, mu)
         if self._chunks == 1:
             return _optics_of_chunk(geometry, profiles, bottom, top, sun_radius, intervals, subdivisions, sun_intervals)
         chunked = tuple(x.reshape(self._chunks, CHUNK) for x in geometry)
@@ -195,11 +204,11 @@ class DirectSingleScattering:
         )
         return RayOptics(*(x.reshape(-1, x.shape[-1])[: self.n] for x in result))
 
-    def reduced(self, values, nu=None) -> tuple[jax.Array, jax.Array]:
-        """Reduced single scattering (no phase functions) S_R, S_M, (n, C) each, W m^-2 nm^-1 (`nu`: as `optics`)."""
+    def reduced(self, values, nu=None, mu=None) -> tuple[jax.Array, jax.Array]:
+        """Reduced single scattering (no phase functions) S_R, S_M, (n, C) each, W m^-2 nm^-1 (`nu`, `mu`: as `optics`)."""
         v = lambda key: self._value(values, key)  # noqa: E731
         optics = self.optics(Profiles(v("rayleigh_scale_height_m"), v("mie_scale_height_m"),
-                                      v("ozone_center_altitude_m"), v("ozone_width_m")), nu)
+                                      v("ozone_center_altitude_m"), v("ozone_width_m")), nu, mu)
         tau = (optics.rayleigh_length_m[..., None] * v("rayleigh_scattering_per_m")
                + optics.mie_length_m[..., None] * v("mie_extinction_per_m")
                + optics.ozone_length_m[..., None] * v("ozone_absorption_per_m"))
@@ -209,9 +218,9 @@ class DirectSingleScattering:
         mie = jnp.sum(weighted * optics.mie_density[..., None], axis=1) * solar * v("mie_scattering_per_m")
         return rayleigh, mie
 
-    def radiance(self, values, nu=None) -> jax.Array:
-        """Single-scattered sky radiance S_R P_R(nu) + S_M P_M(g, nu), (n, C) (`nu`: as `optics`)."""
-        rayleigh, mie = self.reduced(values, nu)
+    def radiance(self, values, nu=None, mu=None) -> jax.Array:
+        """Single-scattered sky radiance S_R P_R(nu) + S_M P_M(g, nu), (n, C) (`nu`, `mu`: as `optics`)."""
+        rayleigh, mie = self.reduced(values, nu, mu)
         nu = (self._nu if nu is None else jnp.asarray(nu))[:, None]
         g = self._value(values, "mie_phase_g")
         rayleigh_phase = 3.0 / (16.0 * math.pi) * (1.0 + nu * nu)

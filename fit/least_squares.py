@@ -35,11 +35,11 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
 * **Multi-start**: when the first answer has a quantity outside its clear-sky range, the first
   solve is repeated from the `STARTS` atmospheres (clear, hazy, dusty); every optimum is listed,
   the lowest Phi goes on.
-* **Nuisances** (fit/nuisances.py: heading offsets per scan group, vignetting per photo) are
+* **Nuisances** (fit/nuisances.py: heading offsets per scan group, the instrument's tilt, vignetting per photo) are
   coordinates of z after the quantities, with their own bounds and weak priors; they are solved
   in every stage and reported apart (`FitOutcome.nuisances`), never written to the parameters.
-  A refresh re-anchors the heading offsets' table lookups at its point (and back, when its step
-  is rejected).
+  A refresh re-anchors the table lookups at its point's instrument pose (heading offsets, tilt;
+  and back, when its step is rejected).
 """
 
 from __future__ import annotations
@@ -264,10 +264,11 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
             prior: Prior = NO_PRIOR, coarse_sizes="tiny", jacobian_sizes="tiny", intermediate_sizes="small",
             reference_sizes="bruneton", orders: int = 4,
             max_steps: int = 30, tolerance: float = DEFAULT_TOLERANCE, multi_start: bool = True,
-            heldout=None, progress: Progress | None = None, heading_offset: bool = False, vignetting: bool = False) -> FitOutcome:
+            heldout=None, progress: Progress | None = None, heading_offset: bool = False, vignetting: bool = False,
+            tilt: str | None = None) -> FitOutcome:
     """Fit the free quantities to the samples (module text); `heldout` samples are predicted, never fitted.
 
-    `heading_offset`, `vignetting`: solve those nuisances too (fit/nuisances.py)."""
+    `heading_offset`, `vignetting`, `tilt` ("instrument" or "group"): solve those nuisances too (fit/nuisances.py)."""
     wall = time.perf_counter()
     say = progress or (lambda message: None)
     observations = prepare_observations(samples)
@@ -277,7 +278,8 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
                           f"free fewer quantities (--free) or give more samples")
     model = AccurateSkyModel(None, initial, free, relative=relative, white_balance=white_balance, prior=prior,
                              coarse_sizes=coarse_sizes, jacobian_sizes=jacobian_sizes, reference_sizes=reference_sizes,
-                             orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting)
+                             orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting,
+                             tilt=tilt)
     timings: dict[str, float] = {}
     stages: list[dict[str, Any]] = []
     history: list[float] = []
@@ -341,14 +343,11 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         heldout_obs = prepare_observations(heldout)
 
     def heldout_geometry(z_):
-        """The held-out samples' rays, turned by the heading offsets at z_ of the groups the fit has."""
+        """The held-out samples' rays, turned by the heading offsets at z_ of the groups the fit has and the instrument's tilt."""
         if heldout_obs is None:
             return None
-        from atmos_warp.lookups import sky_coordinates
-
-        offsets, _ = model.nuisances.for_other_samples(np.asarray(z_)[model.n_free:], heldout_obs)
-        return sky_coordinates(model.initial, heldout_obs.altitude_m, np.radians(heldout_obs.view_zenith_deg),
-                               np.radians(heldout_obs.sun_zenith_deg), np.radians(heldout_obs.azimuth_deg) + offsets)
+        pose, _ = model.nuisances.for_other_samples(np.asarray(z_)[model.n_free:], heldout_obs)
+        return model.geometry_at_pose(pose, heldout_obs)
     _, _, largest_step = _coordinate_limits(model)
     radius = largest_step.copy()
     say(f"refresh 1: {model.reference_sizes} tables and their gradient at the current answer")
@@ -390,7 +389,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
             z, reference = last.z, candidate
         else:
             previous = None  # the secant of a rejected step says nothing about the answer's neighbourhood
-            model.anchor_headings(z)  # the lookups back at the refresh point that stays
+            model.anchor_pose(z)  # the lookups back at the refresh point that stays
     # The answer is a refresh point: the model there is exact single scattering + the reference's higher orders.
     model.gradient_shift = np.zeros(model.size)
     agreement = model.agreement_with_reference_tables(z, reference)
@@ -420,7 +419,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         prior=prior.describe(), settings={"coarse_sizes": str(coarse_sizes), "intermediate_sizes": str(intermediate_sizes), "jacobian_sizes": str(jacobian_sizes),
                                           "reference_sizes": str(reference_sizes), "orders": orders, "relative": relative,
                                           "white_balance": white_balance, "tolerance": tolerance,
-                                          "heading_offset": heading_offset, "vignetting": vignetting},
+                                          "heading_offset": heading_offset, "vignetting": vignetting, "tilt": tilt},
         heldout=heldout_report, nuisances=nuisances,
         gains=gains_report(exposure, observations.group_ids, observations.channels, relative, white_balance),
     )

@@ -644,6 +644,7 @@ class Observations:
     group_ids: np.ndarray
     group_index: np.ndarray
     image_radius: np.ndarray | None = None  # (n,): photo samples' radius in the image (fit/nuisances.py's vignetting)
+    sun_azimuth_deg: np.ndarray | None = None  # (n,): the sun's compass azimuth (fit/nuisances.py's instrument tilt)
 
     @property
     def n_samples(self) -> int:
@@ -725,6 +726,7 @@ def prepare_observations(samples) -> Observations:
         group_ids=group_ids,
         group_index=group_index.reshape(-1),
         image_radius=None if getattr(samples, "image_radius", None) is None else np.asarray(samples.image_radius, dtype=np.float64),
+        sun_azimuth_deg=None if getattr(samples, "sun_azimuth_deg", None) is None else np.asarray(samples.sun_azimuth_deg, dtype=np.float64),
     )
 
 

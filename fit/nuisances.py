@@ -9,6 +9,20 @@ A measured sky carries errors of the instrument that the atmosphere must not abs
   nu = mu mu_s + sin(theta_v) sin(theta_s) cos(phi + delta_g). Bounded to +-15 deg, with a weak
   Gaussian prior (mean 0, sd 5 deg, about the README's scatter) so that a group whose samples
   are symmetric about the sun (where the offset is not identified) stays near 0.
+* **Instrument tilt** (`tilt`: one for the whole instrument, or one per scan group): a scanner
+  that is not level sees, at every nominal direction, the direction turned by a small rotation.
+  Its two coordinates are the angles by which the instrument's own zenith leans towards east
+  (t_e) and towards north (t_n), radians: R = R_north-axis(t_e) R_east-axis(-t_n), so that its
+  zenith goes to (cos t_n sin t_e, sin t_n, cos t_n cos t_e) (east, north, up), and a view of
+  nominal zenith angle theta and compass azimuth a (the heading offset included) is truly
+  v = R (sin theta sin a, sin theta cos a, cos theta). Then mu = v_up and nu = v . s with the
+  sun's direction s, which needs the sun's compass azimuth of each sample (`sun_azimuth_deg`):
+  unlike a heading offset, a tilt is fixed to the ground, not to the sun, so that it turns one
+  scan's sky (sun in the east) differently from another's (sun in the south). Its signature is
+  a sky brighter on one side of the sun's vertical than on the other where the gradient of the
+  radiance in zenith is steep (near the sun, towards the horizon). Bounded to +-5 deg each, with
+  a weak Gaussian prior (mean 0, sd 2 deg: a scanner set up with a spirit level). The report
+  gives the tilt's magnitude and the compass azimuth it leans towards, in degrees.
 * **Radial vignetting per photo** (`vignetting`): a lens passes a fraction
   V(r) = 1 + k2 r^2 + k4 r^4 of the light at normalised image radius r (0 at the centre, 1 at
   the corners: `fit.samples.IMAGE_RADIUS_COLUMN`), the even polynomial of lensfun's and
@@ -36,6 +50,12 @@ from atmos_warp.errors import OptionError
 
 HEADING_OFFSET_LIMIT_DEG = 15.0
 HEADING_OFFSET_PRIOR_SD_DEG = 5.0
+TILT_LIMIT_DEG = 5.0
+TILT_PRIOR_SD_DEG = 2.0
+#: The values of `--fit-tilt`: one tilt for the whole instrument, or one per scan group.
+TILT_MODES = ("instrument", "group")
+#: The columns of a pose (`Nuisances.pose`): heading offset, tilt towards east, tilt towards north (radians).
+POSE_HEADING, POSE_TILT_EAST, POSE_TILT_NORTH = 0, 1, 2
 #: (lower, upper) of the vignetting coefficients: V(r) >= 1 - 0.7 - 0.25 = 0.05 on [0, 1].
 VIGNETTING_BOUNDS = {"k2": (-0.7, 0.7), "k4": (-0.25, 0.25)}
 VIGNETTING_PRIOR_SD = 0.5
@@ -45,16 +65,16 @@ VIGNETTING_PRIOR_SD = 0.5
 class NuisanceCoordinate:
     """One solver coordinate of the instrument: its kind, its group and its bounds (in solver units)."""
 
-    kind: str  # "heading_offset" (radians), "vignetting_k2", "vignetting_k4" (1)
-    group: int  # the group number of the samples
-    position: int  # the group's position in `Observations.group_ids`
+    kind: str  # "heading_offset", "tilt_east", "tilt_north" (radians), "vignetting_k2", "vignetting_k4" (1)
+    group: int  # the group number of the samples (-1: all of them, the whole instrument)
+    position: int  # the group's position in `Observations.group_ids` (-1: all)
     lower: float
     upper: float
     prior_sd: float
 
     @property
     def name(self) -> str:
-        return f"{self.kind}[group {self.group}]"
+        return f"{self.kind}[{'instrument' if self.group < 0 else f'group {self.group}'}]"
 
     @property
     def largest_step(self) -> float:
@@ -68,16 +88,26 @@ class Nuisances:
     `zn` below is the nuisance part of the solver's z (`size` entries, all 0 at the start).
     """
 
-    def __init__(self, observations, heading_offset: bool = False, vignetting: bool = False) -> None:
+    def __init__(self, observations, heading_offset: bool = False, vignetting: bool = False, tilt: str | None = None) -> None:
         self.observations = observations
         self.heading_offset = bool(heading_offset)
         self.vignetting = bool(vignetting)
+        if tilt not in (None, *TILT_MODES):
+            raise OptionError(f"--fit-tilt is {tilt!r}; valid values are {', '.join(TILT_MODES)}")
+        self.tilt = tilt
         coordinates = []
         groups = [int(g) for g in observations.group_ids]
         if self.heading_offset:
             limit = math.radians(HEADING_OFFSET_LIMIT_DEG)
             coordinates += [NuisanceCoordinate("heading_offset", g, k, -limit, limit, math.radians(HEADING_OFFSET_PRIOR_SD_DEG))
                             for k, g in enumerate(groups)]
+        if self.tilt is not None:
+            if getattr(observations, "sun_azimuth_deg", None) is None:
+                raise OptionError("--fit-tilt needs each sample's sun_azimuth_deg (the sun's compass azimuth, degrees clockwise "
+                                  "from north) in the samples CSV: a tilt is fixed to the ground, not to the sun")
+            limit, sd = math.radians(TILT_LIMIT_DEG), math.radians(TILT_PRIOR_SD_DEG)
+            owners = [(-1, -1)] if self.tilt == "instrument" else [(g, k) for k, g in enumerate(groups)]
+            coordinates += [NuisanceCoordinate(kind, g, k, -limit, limit, sd) for g, k in owners for kind in ("tilt_east", "tilt_north")]
         if self.vignetting:
             radius = getattr(observations, "image_radius", None)
             if radius is None:
@@ -94,6 +124,11 @@ class Nuisances:
         self._heading = np.array([i for i, c in enumerate(self.coordinates) if c.kind == "heading_offset"], dtype=np.int64)
         self._k2 = np.array([i for i, c in enumerate(self.coordinates) if c.kind == "vignetting_k2"], dtype=np.int64)
         self._k4 = np.array([i for i, c in enumerate(self.coordinates) if c.kind == "vignetting_k4"], dtype=np.int64)
+        self._tilt_east = np.array([i for i, c in enumerate(self.coordinates) if c.kind == "tilt_east"], dtype=np.int64)
+        self._tilt_north = np.array([i for i, c in enumerate(self.coordinates) if c.kind == "tilt_north"], dtype=np.int64)
+        #: The pose columns that move (`pose`): the tables' higher orders are linearised in these.
+        self.moving_pose = tuple(([POSE_HEADING] if self.heading_offset else [])
+                                 + ([POSE_TILT_EAST, POSE_TILT_NORTH] if self.tilt is not None else []))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -104,11 +139,37 @@ class Nuisances:
         return (np.array([c.lower for c in self.coordinates]), np.array([c.upper for c in self.coordinates]),
                 np.array([c.largest_step for c in self.coordinates]))
 
+    def _pose_of(self, zn, position) -> jnp.ndarray:
+        """(n, 3) poses of samples whose group has `position` (n,) in this fit's groups (-1: a group it never had)."""
+        zn = jnp.asarray(zn)
+        known = position >= 0
+        position = np.maximum(position, 0)
+        zero = jnp.zeros(position.size)
+
+        def per_group(indices):
+            return jnp.where(known, zn[indices][position], 0.0)
+        heading = per_group(self._heading) if self.heading_offset else zero
+        if self.tilt is None:
+            east = north = zero
+        elif self.tilt == "instrument":  # the same instrument measured every group, the held-out ones too
+            east, north = zero + zn[self._tilt_east[0]], zero + zn[self._tilt_north[0]]
+        else:
+            east, north = per_group(self._tilt_east), per_group(self._tilt_north)
+        return jnp.stack([heading, east, north], axis=1)
+
+    def pose(self, zn) -> jnp.ndarray:
+        """Each sample's instrument pose (n, 3), radians: heading offset, tilt towards east, towards north (0 where not fitted)."""
+        return self._pose_of(zn, self._group_index)
+
     def azimuth_offset_rad(self, zn) -> jnp.ndarray:
         """Each sample's heading offset (n,), radians: delta of its group (0 without `heading_offset`)."""
-        if not self.heading_offset:
-            return jnp.zeros(self._group_index.size)
-        return jnp.asarray(zn)[self._heading][self._group_index]
+        return self.pose(zn)[:, POSE_HEADING]
+
+    def sun_azimuth_rad(self, observations=None) -> np.ndarray:
+        """The sun's compass azimuth of each sample (0 where the samples have none: then only the heading moves them)."""
+        observations = self.observations if observations is None else observations
+        azimuth = getattr(observations, "sun_azimuth_deg", None)
+        return np.zeros(observations.n_samples) if azimuth is None else np.radians(np.asarray(azimuth, dtype=np.float64))
 
     def log_vignetting(self, zn) -> jnp.ndarray:
         """log V(r) of each sample (n, 1): 0 without `vignetting`."""
@@ -120,13 +181,14 @@ class Nuisances:
         return jnp.log(1.0 + k2 * r2 + k4 * r2 * r2)[:, None]
 
     def for_other_samples(self, zn, observations) -> tuple[np.ndarray, np.ndarray | None]:
-        """(heading offset (n,) radians, log V(r) (n, 1) or None) of other samples (held out): the
-        nuisances of their group where the fit had that group, none where it did not (numpy)."""
+        """(pose (n, 3) radians as `pose`, log V(r) (n, 1) or None) of other samples (held out): the
+        nuisances of their group where the fit had that group, none where it did not; the
+        instrument's tilt for all of them (numpy)."""
         zn = np.asarray(zn, dtype=np.float64)
         position = {int(g): k for k, g in enumerate(self.observations.group_ids)}
         k = np.array([position.get(int(g), -1) for g in np.asarray(observations.group_ids)[observations.group_index]], dtype=np.int64)
+        offsets = np.asarray(self._pose_of(zn, k), dtype=np.float64)
         known, k = k >= 0, np.maximum(k, 0)
-        offsets = np.where(known, zn[self._heading][k], 0.0) if self.heading_offset else np.zeros(k.size)
         radius = getattr(observations, "image_radius", None)
         if not self.vignetting or radius is None:
             return offsets, None
@@ -151,6 +213,18 @@ class Nuisances:
                                                  "bounds": [-HEADING_OFFSET_LIMIT_DEG, HEADING_OFFSET_LIMIT_DEG],
                                                  "prior_sd": HEADING_OFFSET_PRIOR_SD_DEG}
                 for i in self._heading}
+        if self.tilt is not None:
+            out["tilt"] = {"model": "the true view is the nominal one turned so that the instrument's zenith leans by "
+                                    "'magnitude_deg' towards the compass azimuth 'towards_azimuth_deg'",
+                           "bounds_deg_each": [-TILT_LIMIT_DEG, TILT_LIMIT_DEG], "prior_sd_deg": TILT_PRIOR_SD_DEG,
+                           "per_group" if self.tilt == "group" else "instrument": {}}
+            entries = out["tilt"]["per_group" if self.tilt == "group" else "instrument"]
+            for ie, i_n in zip(self._tilt_east, self._tilt_north):
+                entry = tilt_summary(zn[ie], zn[i_n], np.asarray(covariance, dtype=np.float64)[np.ix_([ie, i_n], [ie, i_n])])
+                if self.tilt == "group":
+                    entries[str(self.coordinates[ie].group)] = entry
+                else:
+                    entries.update(entry)
         if self.vignetting:
             entries = {}
             for i2, i4 in zip(self._k2, self._k4):
@@ -164,10 +238,63 @@ class Nuisances:
                                  "per_group": entries}
         return out
 
+def zenith_of_tilted_instrument(tilt_east, tilt_north):
+    """The instrument's zenith (east, north, up) after its tilt (module text): R applied to (0, 0, 1)."""
+    return (jnp.cos(tilt_north) * jnp.sin(tilt_east), jnp.sin(tilt_north), jnp.cos(tilt_north) * jnp.cos(tilt_east))
+
+
+def true_view_geometry(view_zenith_rad, azimuth_rad, sun_zenith_rad, sun_azimuth_rad, pose):
+    """(mu, nu, view zenith, azimuth from the sun) of the true views (JAX, differentiable in `pose`).
+
+    The nominal view (zenith angle theta, azimuth from the sun phi, so compass azimuth
+    a = phi + a_sun + heading offset) is turned by the tilt (module text):
+    v = R_y(t_e) R_x(-t_n) (sin theta sin a, sin theta cos a, cos theta) in (east, north, up).
+    At zero pose, mu = cos theta and nu = mu mu_s + sin theta sin theta_s cos phi, as
+    `atmos_warp.lookups.sky_coordinates`.
+    """
+    pose = jnp.asarray(pose)
+    heading, tilt_east, tilt_north = pose[:, POSE_HEADING], pose[:, POSE_TILT_EAST], pose[:, POSE_TILT_NORTH]
+    compass = azimuth_rad + sun_azimuth_rad + heading
+    x, y, z = jnp.sin(view_zenith_rad) * jnp.sin(compass), jnp.sin(view_zenith_rad) * jnp.cos(compass), jnp.cos(view_zenith_rad)
+    # R_x(-t_n): the zenith leans towards north; then R_y(t_e): towards east.
+    y, z = y * jnp.cos(tilt_north) + z * jnp.sin(tilt_north), -y * jnp.sin(tilt_north) + z * jnp.cos(tilt_north)
+    x, z = x * jnp.cos(tilt_east) + z * jnp.sin(tilt_east), -x * jnp.sin(tilt_east) + z * jnp.cos(tilt_east)
+    sun = (jnp.sin(sun_zenith_rad) * jnp.sin(sun_azimuth_rad), jnp.sin(sun_zenith_rad) * jnp.cos(sun_azimuth_rad), jnp.cos(sun_zenith_rad))
+    mu = jnp.clip(z, -1.0, 1.0)
+    nu = jnp.clip(x * sun[0] + y * sun[1] + z * sun[2], -1.0, 1.0)
+    return mu, nu, jnp.arccos(mu), jnp.arctan2(x, y) - sun_azimuth_rad
+
+
+def tilt_summary(tilt_east: float, tilt_north: float, covariance: np.ndarray) -> dict[str, float]:
+    """The tilt in degrees: its components, magnitude and the compass azimuth it leans towards, with standard errors
+    (the magnitude's and direction's by the first-order propagation of the 2x2 `covariance` of (t_e, t_n))."""
+    up_east, up_north, up = (float(c) for c in zenith_of_tilted_instrument(tilt_east, tilt_north))
+    horizontal = math.hypot(up_east, up_north)
+    magnitude = math.atan2(horizontal, up)
+    towards = math.degrees(math.atan2(up_east, up_north)) % 360.0
+    sd_east, sd_north = (math.degrees(math.sqrt(max(float(covariance[i, i]), 0.0))) for i in (0, 1))
+    # Small tilts: magnitude ~ hypot(t_e, t_n), direction ~ atan2(t_e, t_n); their gradients in (t_e, t_n).
+    r = max(math.hypot(tilt_east, tilt_north), 1e-12)
+    d_magnitude = np.array([tilt_east, tilt_north]) / r
+    d_direction = np.array([tilt_north, -tilt_east]) / (r * r)
+    return {"tilt_east_deg": math.degrees(tilt_east), "tilt_east_std_error_deg": sd_east,
+            "tilt_north_deg": math.degrees(tilt_north), "tilt_north_std_error_deg": sd_north,
+            "magnitude_deg": math.degrees(magnitude),
+            "magnitude_std_error_deg": math.degrees(math.sqrt(max(float(d_magnitude @ covariance @ d_magnitude), 0.0))),
+            "towards_azimuth_deg": towards,
+            "towards_azimuth_std_error_deg": math.degrees(math.sqrt(max(float(d_direction @ covariance @ d_direction), 0.0)))}
+
+
 def summary_lines(report: dict[str, Any]) -> list[str]:
-    """The CLI's lines: 'heading offset of group k: x deg +- se', 'vignetting of group k: fall-off at the corners ...'."""
+    """The CLI's lines: 'heading offset of group k: x deg +- se', 'tilt of the instrument: ...', 'vignetting of group k: fall-off at the corners ...'."""
     lines = [f"heading offset of group {g}: {e['value']:+.2f} deg +- {e['std_error']:.2f}"
              for g, e in report.get("heading_offset_deg", {}).items()]
+    tilt = report.get("tilt", {})
+    tilts = ([("the instrument", tilt["instrument"])] if "instrument" in tilt else []) + \
+        [(f"group {g}", e) for g, e in tilt.get("per_group", {}).items()]
+    lines += [f"tilt of {who}: {e['magnitude_deg']:.2f} deg +- {e['magnitude_std_error_deg']:.2f} towards azimuth "
+              f"{e['towards_azimuth_deg']:.0f} deg (east {e['tilt_east_deg']:+.2f}, north {e['tilt_north_deg']:+.2f})"
+              for who, e in tilts]
     lines += [f"vignetting of group {g}: fall-off at the corners {e['falloff_at_corners_percent']:.1f} % "
               f"+- {e['falloff_std_error_percent']:.1f} (k2 {e['k2']:+.3f}, k4 {e['k4']:+.3f})"
               for g, e in report.get("vignetting", {}).get("per_group", {}).items()]

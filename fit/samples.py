@@ -20,8 +20,9 @@ The CSV form has one row per sample and the columns view_zenith_deg, azimuth_deg
 sun_zenith_deg, altitude_m (optional, default 0), weight (optional, default 1), group
 (optional) and either L_<nm> columns or R, G, B; optionally `image_radius`, the sample's
 distance from the centre of its photo over half the image diagonal (0 at the centre, 1 at the
-corners; samples from photos have it, for the fit's radial vignetting). Columns that are none of
-these are ignored.
+corners; samples from photos have it, for the fit's radial vignetting), and `sun_azimuth_deg`, the
+sun's compass azimuth (clockwise from north; with `azimuth_deg` it gives the view's compass
+azimuth, which the fit's instrument tilt needs). Columns that are none of these are ignored.
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ GEOMETRY_COLUMNS = ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg", "altitud
 REQUIRED_COLUMNS = ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg")
 #: The optional column of a photo's samples: distance from the image centre / half the diagonal (0..1).
 IMAGE_RADIUS_COLUMN = "image_radius"
+#: The optional column of the sun's compass azimuth (degrees clockwise from north) at each sample.
+SUN_AZIMUTH_COLUMN = "sun_azimuth_deg"
+#: The optional per-sample columns, in the order they are written.
+OPTIONAL_COLUMNS = (IMAGE_RADIUS_COLUMN, SUN_AZIMUTH_COLUMN)
 #: The channel names of a photograph's samples (linear sRGB).
 RGB_CHANNELS = ("R", "G", "B")
 #: Angle columns and their valid range in degrees.
@@ -107,6 +112,7 @@ class SkySamples:
     channels: tuple[str, ...]
     group: np.ndarray
     image_radius: np.ndarray | None = None
+    sun_azimuth_deg: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         """Convert every field to a read-only array of the right type and validate it."""
@@ -142,16 +148,16 @@ class SkySamples:
         group = group.astype(np.int64)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "group", group)
-        if self.image_radius is not None:
-            radius = np.array(self.image_radius, dtype=np.float64).reshape(-1)
-            if radius.shape != (count,):
-                raise OptionError(f"sky sample field image_radius has shape {radius.shape}; expected ({count},)")
-            object.__setattr__(self, "image_radius", radius)
+        for name in OPTIONAL_COLUMNS:
+            if getattr(self, name) is not None:
+                array = np.array(getattr(self, name), dtype=np.float64).reshape(-1)
+                if array.shape != (count,):
+                    raise OptionError(f"sky sample field {name} has shape {array.shape}; expected ({count},)")
+                object.__setattr__(self, name, array)
         self._validate()
-        for name in (*GEOMETRY_COLUMNS, "values", "group"):
-            getattr(self, name).setflags(write=False)
-        if self.image_radius is not None:
-            self.image_radius.setflags(write=False)
+        for name in (*GEOMETRY_COLUMNS, "values", "group", *OPTIONAL_COLUMNS):
+            if getattr(self, name) is not None:
+                getattr(self, name).setflags(write=False)
 
     def _validate(self) -> None:
         """Raise OptionError naming the first bad number: non-finite, zenith out of range, ..."""
@@ -179,6 +185,10 @@ class SkySamples:
             if bad.size:
                 raise OptionError(f"sky sample field image_radius[{bad[0]}] is {self.image_radius[bad[0]]:g}, outside 0..1 "
                                   f"(distance from the image centre over half its diagonal)")
+        if self.sun_azimuth_deg is not None:
+            bad = np.flatnonzero(~np.isfinite(self.sun_azimuth_deg))
+            if bad.size:
+                raise OptionError(f"sky sample field sun_azimuth_deg[{bad[0]}] is {self.sun_azimuth_deg[bad[0]]}, not a finite number")
 
     def __len__(self) -> int:
         """The number of samples."""
@@ -246,8 +256,8 @@ def concatenate(parts: Sequence[SkySamples]) -> SkySamples:
         values=np.concatenate([p.values for p in parts], axis=0),
         channels=channels,
         group=np.concatenate(groups),
-        image_radius=(np.concatenate([p.image_radius for p in parts])
-                      if all(p.image_radius is not None for p in parts) else None),
+        **{name: (np.concatenate([getattr(p, name) for p in parts]) if all(getattr(p, name) is not None for p in parts) else None)
+           for name in OPTIONAL_COLUMNS},
     )
 
 
@@ -258,7 +268,7 @@ def subset(samples: SkySamples, keep) -> SkySamples:
         view_zenith_deg=samples.view_zenith_deg[keep], azimuth_deg=samples.azimuth_deg[keep],
         sun_zenith_deg=samples.sun_zenith_deg[keep], altitude_m=samples.altitude_m[keep], weight=samples.weight[keep],
         values=samples.values[keep], channels=samples.channels, group=samples.group[keep],
-        image_radius=None if samples.image_radius is None else samples.image_radius[keep],
+        **{name: None if getattr(samples, name) is None else getattr(samples, name)[keep] for name in OPTIONAL_COLUMNS},
     )
 
 
@@ -362,7 +372,7 @@ def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
     if not rows:
         raise InputFileError(f"{path}: has a header but no sample rows")
     position = {name: index for index, name in enumerate(header)}
-    numeric_columns = [name for name in (*GEOMETRY_COLUMNS, IMAGE_RADIUS_COLUMN, *channels) if name in position]
+    numeric_columns = [name for name in (*GEOMETRY_COLUMNS, *OPTIONAL_COLUMNS, *channels) if name in position]
     columns: dict[str, list[float]] = {name: [] for name in numeric_columns}
     groups: list[int] = []
     for line, row in rows:
@@ -400,14 +410,14 @@ def read_samples_csv(path: str | os.PathLike, group: int = 0) -> SkySamples:
         values=np.stack([np.array(columns[name]) for name in channels], axis=1),
         channels=channels,
         group=np.array(groups, dtype=np.int64),
-        image_radius=np.array(columns[IMAGE_RADIUS_COLUMN]) if IMAGE_RADIUS_COLUMN in columns else None,
+        **{name: np.array(columns[name]) if name in columns else None for name in OPTIONAL_COLUMNS},
     )
 
 
 def write_samples_csv(path: str | os.PathLike, samples: SkySamples) -> None:
     """Write samples as CSV (atomically), with every number exact so that reading gives them back bit for bit."""
-    radius = samples.image_radius
-    header = [*GEOMETRY_COLUMNS, "group", *samples.channels, *([IMAGE_RADIUS_COLUMN] if radius is not None else [])]
+    optional = [name for name in OPTIONAL_COLUMNS if getattr(samples, name) is not None]
+    header = [*GEOMETRY_COLUMNS, "group", *samples.channels, *optional]
     with atomic_output(path, suffix=".csv") as temporary:
         with open(temporary, "w", newline="", encoding="utf-8") as handle:
             writer = csv.writer(handle)
@@ -415,7 +425,7 @@ def write_samples_csv(path: str | os.PathLike, samples: SkySamples) -> None:
             for index in range(len(samples)):
                 geometry = [repr(float(getattr(samples, name)[index])) for name in GEOMETRY_COLUMNS]
                 values = [repr(float(value)) for value in samples.values[index]]
-                extra = [repr(float(radius[index]))] if radius is not None else []
+                extra = [repr(float(getattr(samples, name)[index])) for name in optional]
                 writer.writerow([*geometry, str(int(samples.group[index])), *values, *extra])
 
 
@@ -505,7 +515,7 @@ def read_kider2014(
         """One numeric cell of the Kider files, with an error naming file, line and column."""
         return _number_in_cell(source, line, column, (row.get(column) or "").strip())
 
-    kept = {name: [] for name in ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg", "values", "group")}
+    kept = {name: [] for name in ("view_zenith_deg", "azimuth_deg", "sun_zenith_deg", "sun_azimuth_deg", "values", "group")}
     capture_groups: dict[str, int] = {}
     for line, row in enumerate(rows, start=2):
         capture = row["capture"]
@@ -533,6 +543,7 @@ def read_kider2014(
         kept["view_zenith_deg"].append(view_zenith)
         kept["azimuth_deg"].append(view_azimuth - sun_azimuth)
         kept["sun_zenith_deg"].append(sun_zenith)
+        kept["sun_azimuth_deg"].append(sun_azimuth)
         kept["values"].append(values)
         kept["group"].append(group)
     if not kept["values"]:
@@ -547,4 +558,5 @@ def read_kider2014(
         values=np.array(kept["values"], dtype=np.float64),
         channels=tuple(spectral_channel_name(w) for w in wavelengths),
         group=np.array(kept["group"], dtype=np.int64),
+        sun_azimuth_deg=np.array(kept["sun_azimuth_deg"]),
     )

@@ -171,8 +171,9 @@ def test_held_out_samples_get_the_nuisances_of_their_group_and_none_for_a_group_
 
     nuisances = Nuisances(observations([0, 1], [0.2, 0.4]), heading_offset=True, vignetting=True)
     zn = np.array([0.01, 0.02, -0.3, -0.1, -0.2, 0.05])  # offsets of groups 0, 1; k2, k4 of group 0; k2, k4 of group 1
-    offsets, log_gain = nuisances.for_other_samples(zn, observations([1, 7, 0], [1.0, 1.0, 0.5]))
-    np.testing.assert_allclose(offsets, [0.02, 0.0, 0.01])
+    pose, log_gain = nuisances.for_other_samples(zn, observations([1, 7, 0], [1.0, 1.0, 0.5]))
+    np.testing.assert_allclose(pose[:, 0], [0.02, 0.0, 0.01])
+    np.testing.assert_array_equal(pose[:, 1:], 0.0)
     np.testing.assert_allclose(log_gain[:, 0], np.log([1 - 0.2 + 0.05, 1.0, 1 - 0.3 * 0.25 - 0.1 * 0.0625]))
     np.testing.assert_allclose(np.asarray(nuisances.log_vignetting(zn))[:, 0], np.log([1 - 0.3 * 0.04 - 0.1 * 0.0016,
                                                                                      1 - 0.2 * 0.16 + 0.05 * 0.0256]))
