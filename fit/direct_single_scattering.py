@@ -114,7 +114,9 @@ def _optics_of_chunk(geometry, profiles: Profiles, bottom: float, top: float, su
     mu_s_i = jnp.clip((r[:, None] * mu_s[:, None] + d_i * nu[:, None]) / r_i, -1.0, 1.0)
     # The ray to the sun: its centre's ray to the top, or the grazing ray if the centre is below the horizon.
     ratio = bottom / r_i
-    cos_horizon = -jnp.sqrt(jnp.maximum(1.0 - ratio * ratio, 0.0))
+    # (the floor 1e-30, not 0: at r_i = R the square root's derivative is infinite, and with the view's mu
+    # free (a tilted instrument) r_i's zero derivative at d = 0 would make it 0 * inf = NaN)
+    cos_horizon = -jnp.sqrt(jnp.maximum(1.0 - ratio * ratio, 1e-30))
     fraction = _smoothstep(-ratio * sun_radius, ratio * sun_radius, mu_s_i - cos_horizon)
     mu_sun = jnp.maximum(mu_s_i, cos_horizon)
     # Samples at d = D t^2 (t uniform): dense near q_i, where the density is highest and the

@@ -177,3 +177,105 @@ def test_held_out_samples_get_the_nuisances_of_their_group_and_none_for_a_group_
     np.testing.assert_allclose(log_gain[:, 0], np.log([1 - 0.2 + 0.05, 1.0, 1 - 0.3 * 0.25 - 0.1 * 0.0625]))
     np.testing.assert_allclose(np.asarray(nuisances.log_vignetting(zn))[:, 0], np.log([1 - 0.3 * 0.04 - 0.1 * 0.0016,
                                                                                      1 - 0.2 * 0.16 + 0.05 * 0.0256]))
+
+
+# ---------------------------------------------------------------------------- the instrument's tilt
+def tilted_scans(n=80, seed=11):
+    """Two scans all round the sky, the sun in the east (zenith 65 deg, azimuth 100) and in the south (40 deg, 190)."""
+    view, azimuth, sun, group = scan_directions(n, seed)
+    return view, azimuth, sun, group, np.where(group == 0, 190.0, 100.0)
+
+
+def with_sun_azimuth(samples, sun_azimuth):
+    return SkySamples(samples.view_zenith_deg, samples.azimuth_deg, samples.sun_zenith_deg, samples.altitude_m, samples.weight,
+                      samples.values, samples.channels, samples.group, sun_azimuth_deg=sun_azimuth)
+
+
+def test_a_tilt_turns_the_instruments_zenith_towards_its_azimuth_and_nothing_at_zero_tilt():
+    from atmos_warp.lookups import sky_coordinates
+    from fit.nuisances import true_view_geometry
+
+    rng = np.random.default_rng(3)
+    view, azimuth, sun, sun_azimuth = (np.radians(rng.uniform(*r, 50)) for r in ((0, 90), (-180, 180), (0, 90), (0, 360)))
+    mu, nu, _, _ = true_view_geometry(view, azimuth, sun, sun_azimuth, np.zeros((50, 3)))
+    _, mu_0, _, nu_0 = sky_coordinates(earth(), 0.0, view, sun, azimuth)
+    np.testing.assert_allclose(mu, mu_0, atol=1e-12)
+    np.testing.assert_allclose(nu, nu_0, atol=1e-12)
+    # The nominal zenith, tilted by 2 deg towards compass azimuth 30 deg (east 1.0, north 1.732 deg, small angles):
+    # the true view is 2 deg from the zenith, towards azimuth 30; a view 90 deg from the sun in azimuth sees it move.
+    east, north = math.radians(2.0) * math.sin(math.radians(30.0)), math.radians(2.0) * math.cos(math.radians(30.0))
+    pose = np.array([[0.0, east, north]])
+    mu, _, zenith, compass_from_sun = true_view_geometry(np.zeros(1), np.zeros(1), np.radians([50.0]), np.radians([130.0]), pose)
+    assert math.degrees(float(zenith[0])) == pytest.approx(2.0, abs=1e-3)
+    assert math.degrees(float(compass_from_sun[0])) + 130.0 == pytest.approx(30.0, abs=0.05)
+    # A view at the horizon towards the tilt's azimuth is lowered by it (the frame turns as its zenith), the opposite one lifted.
+    _, _, zenith, _ = true_view_geometry(np.radians([90.0, 90.0]), np.radians([-100.0, 80.0]), np.radians([50.0, 50.0]),
+                                         np.radians([130.0, 130.0]), np.repeat(pose, 2, axis=0))
+    np.testing.assert_allclose(np.degrees(np.asarray(zenith)), [92.0, 88.0], atol=1e-3)
+
+
+def test_the_gradient_and_jacobian_of_the_tilt_match_central_differences_in_float64():
+    """One tilt per group (and a heading offset), away from the tables' anchor: the first-order higher orders."""
+    base = earth()
+    view, azimuth, sun, group, sun_azimuth = tilted_scans(24)
+    rng = np.random.default_rng(2)
+    samples = SkySamples(view, azimuth, sun, np.zeros(24), np.ones(24), np.exp(rng.normal(0, 0.05, (24, 3))) * 0.05,
+                         tuple(f"L_{w:g}" for w in base.wavelengths_nm), group, sun_azimuth_deg=sun_azimuth)
+    model = AccurateSkyModel(samples, base, ("aerosol_optical_depth_550nm", "mie_phase_g"), prior=EARTH_PRIOR, coarse_sizes="tiny",
+                             orders=2, precision="float64", heading_offset=True, tilt="group")
+    assert model.coordinate_names[2:] == ("heading_offset[group 0]", "heading_offset[group 1]", "tilt_east[group 0]",
+                                          "tilt_north[group 0]", "tilt_east[group 1]", "tilt_north[group 1]")
+    z = jnp.asarray(model.z0).at[2:].set(np.radians([2.0, -3.0, 1.5, -2.0, -1.0, 2.5]))
+    _, gradient = model.objective_and_gradient(z)
+    J = model.jacobian(z)
+    h = 1e-5
+    for i in range(z.size):
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-6, abs=1e-8), model.coordinate_names[i]
+    for i in range(2, z.size):  # the nuisances' Jacobian columns are exact (the quantities' are forward differences)
+        numeric = (np.asarray(model.vector(z.at[i].add(h))) - np.asarray(model.vector(z.at[i].add(-h)))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], numeric, rtol=0, atol=1e-6 * np.abs(numeric).max(), err_msg=model.coordinate_names[i])
+    # At the tables' anchor the first-order higher orders are the tables' own lookups at the tilted rays.
+    model.anchor_pose(z)
+    tilted = np.asarray(model.multiple.forward_numpy(*[np.asarray(v) for v in model._values_tuple(z)]))[:24]
+    np.testing.assert_allclose(np.asarray(model.radiance(z)) - np.asarray(model.single_radiance(z)), tilted, rtol=1e-12)
+
+
+def test_two_scans_of_an_instrument_tilted_by_2_degrees_are_fitted_back_with_its_tilt(tmp_path):
+    base = earth()
+    free = ("aerosol_optical_depth_550nm", "mie_phase_g", "ground_albedo")
+    truth = {"aerosol_optical_depth_550nm": 0.25, "mie_phase_g": 0.72, "ground_albedo": 0.2}
+    view, azimuth, sun, group, sun_azimuth = tilted_scans()
+    nominal = SkySamples(view, azimuth, sun, np.zeros(view.size), np.ones(view.size), np.ones((view.size, 3)),
+                         tuple(f"L_{w:g}" for w in base.wavelengths_nm), group, sun_azimuth_deg=sun_azimuth)
+    generator = AccurateSkyModel(nominal, base, free, coarse_sizes="tiny", tilt="instrument")
+    # The instrument's zenith leans 2 deg towards compass azimuth 300 (west-north-west).
+    east, north = math.radians(2.0) * math.sin(math.radians(300.0)), math.radians(2.0) * math.cos(math.radians(300.0))
+    z_truth = jnp.asarray([*(QUANTITIES[name].coordinate_of(truth[name]) for name in free), east, north])
+    generator.anchor_pose(z_truth)  # the higher orders looked up at the true (tilted) rays
+    observed = np.asarray(generator.radiance(z_truth))
+    path = tmp_path / "tilted.csv"  # the sun_azimuth_deg column goes through the CSV
+    write_samples_csv(path, SkySamples(view, azimuth, sun, np.zeros(view.size), np.ones(view.size), observed, nominal.channels, group,
+                                       sun_azimuth_deg=sun_azimuth))
+    samples = read_samples_csv(path)
+    np.testing.assert_array_equal(samples.sun_azimuth_deg, sun_azimuth)
+    outcome = fit_sky(samples, base, free, tilt="instrument", **TINY)
+    assert outcome.converged, outcome.message
+    tilt = outcome.nuisances["tilt"]["instrument"]
+    assert tilt["magnitude_deg"] == pytest.approx(2.0, abs=0.3)
+    assert tilt["towards_azimuth_deg"] == pytest.approx(300.0, abs=10.0)
+    assert tilt["tilt_east_deg"] == pytest.approx(math.degrees(east), abs=0.3)
+    assert tilt["tilt_north_deg"] == pytest.approx(math.degrees(north), abs=0.3)
+    assert 0 < tilt["magnitude_std_error_deg"] < 1.0
+    for name in free:
+        assert outcome.quantities[name] == pytest.approx(truth[name], rel=0.02), name
+    without = fit_sky(samples, base, free, **TINY)
+    assert max(without.rel_rms_final.values()) > 3 * max(outcome.rel_rms_final.values())
+
+
+def test_a_tilt_needs_the_suns_compass_azimuth_of_the_samples():
+    base = earth()
+    view, azimuth, sun, group = scan_directions(10)
+    samples = spectral(np.full((10, 3), 0.05), view, azimuth, sun, group, base.wavelengths_nm)
+    with pytest.raises(OptionError, match="--fit-tilt needs each sample's sun_azimuth_deg"):
+        AccurateSkyModel(samples, base, ("mie_phase_g",), coarse_sizes="tiny", tilt="instrument")
