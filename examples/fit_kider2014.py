@@ -2,10 +2,12 @@
 
     .venv/bin/python examples/fit_kider2014.py [--data ../shared/data/kider2014] [--out out/kider2014] [FIT OPTIONS]
     .venv/bin/python examples/fit_kider2014.py --holdout-group 2,3,4     # fit 2 scans, predict the other 3
+    .venv/bin/python examples/fit_kider2014.py --engine quantities --fit-tilt   # also the scanner's tilt
 
 Reads the 5 scans of 2013-09-24 (81 directions each, absolute spectral radiance at 440, 550 and
 680 nm; sample 0 of each scan and samples within 5 deg of the sun dropped, as the data's README
-advises), writes them as a samples CSV (one group per scan), and fits the default free quantities
+advises), writes them as a samples CSV (one group per scan, with the sun's compass azimuth of every
+sample, which `--fit-tilt` needs: a tilt is fixed to the ground, the sun moves), and fits the default free quantities
 with absolute radiance and the clear-sky priors (`atmos-warp fit samples.csv -o fitted.json`;
 other options are passed on to it). The report, convergence and residual plots land beside fitted.json.
 """

@@ -279,3 +279,22 @@ def test_a_tilt_needs_the_suns_compass_azimuth_of_the_samples():
     samples = spectral(np.full((10, 3), 0.05), view, azimuth, sun, group, base.wavelengths_nm)
     with pytest.raises(OptionError, match="--fit-tilt needs each sample's sun_azimuth_deg"):
         AccurateSkyModel(samples, base, ("mie_phase_g",), coarse_sizes="tiny", tilt="instrument")
+
+
+def test_the_cli_refuses_a_tilt_without_the_suns_azimuth_and_an_unknown_tilt_mode_in_one_line_writing_nothing(capsys, tmp_path):
+    from app.cli import main
+
+    samples = tmp_path / "s.csv"
+    samples.write_text("view_zenith_deg,azimuth_deg,sun_zenith_deg,L_680,L_550,L_440\n"
+                       "30,0,40,0.01,0.02,0.04\n60,90,40,0.012,0.025,0.045\n80,180,40,0.02,0.03,0.04\n")
+    out = tmp_path / "f.json"
+    for option, words in ((["--fit-tilt"], ("--fit-tilt needs each sample's sun_azimuth_deg",)),
+                          (["--fit-tilt", "sideways"], ("--fit-tilt", "sideways", "instrument", "group")),
+                          (["--fit-tilt", "group", "--engine", "bfgs"], ("--fit-tilt", "--engine quantities"))):
+        engine = [] if "--engine" in option else ["--engine", "quantities"]
+        code = main(["fit", str(samples), *engine, "--free", "mie_phase_g", *option, "-o", str(out)])
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if "error:" in line]
+        assert code == 2 and "Traceback" not in err and len(lines) == 1, err
+        assert all(word in lines[0] for word in words), lines[0]
+    assert not list(tmp_path.glob("f*"))
