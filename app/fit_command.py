@@ -175,7 +175,7 @@ def command_fit(args: argparse.Namespace) -> None:
         if args.holdout_group is not None or args.holdout_fraction is not None:
             raise OptionError("--holdout-group and --holdout-fraction need --engine quantities")
         if args.fit_heading_offset or args.fit_vignetting or args.fit_tilt:
-            raise OptionError("--fit-heading-offset, --fit-tilt and --fit-vignetting need --engine quantities")
+            raise OptionError("--fit-heading-offset and --fit-vignetting need --engine quantities, and so does --fit-tilt")
     relative = args.relative or bool(args.photo)
     if args.photo:
         if args.output is None:
