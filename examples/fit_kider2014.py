@@ -19,8 +19,10 @@ from pathlib import Path
 from example_support import REPOSITORY  # noqa: F401  (sets the import path)
 
 import argparse  # noqa: E402
+import sys  # noqa: E402
 
 from app.cli import main as atmos_warp  # noqa: E402
+from atmos_warp.errors import AtmosWarpError  # noqa: E402
 from fit.samples import read_kider2014, write_samples_csv  # noqa: E402
 
 
@@ -29,7 +31,11 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=REPOSITORY.parent / "shared" / "data" / "kider2014")
     parser.add_argument("--out", type=Path, default=REPOSITORY / "out" / "kider2014")
     args, fit_options = parser.parse_known_args()
-    samples = read_kider2014(args.data / "samples_2013-09-24.csv")
+    try:
+        samples = read_kider2014(args.data / "samples_2013-09-24.csv")
+    except AtmosWarpError as error:  # e.g. no ../shared beside this checkout: one line, exit 2, as the CLI
+        print(f"fit_kider2014: error: {error} (give --data FOLDER)", file=sys.stderr)
+        raise SystemExit(2) from None
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "samples.csv"
     write_samples_csv(csv_path, samples)
