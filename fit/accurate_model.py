@@ -125,8 +125,9 @@ class AccurateSkyModel:
         self.correction_slope = np.zeros_like(self.correction)
         self.correction_anchor = np.zeros(self.size)
         self.correction_direction = np.zeros(self.size)
-        # First-order consistency (`set_gradient_shift`): Phi + shift . (z - z_k) has the reference model's gradient at z_k.
+        # First-order consistency (`set_gradient_shift`): F + F_k / |F_k|^2 shift . (z - z_k) has the reference model's gradient at z_k.
         self.gradient_shift = np.zeros(self.size)
+        self.shift_direction = np.zeros(0)
         self._used = jnp.asarray(obs.usable.reshape(-1))
         self._sqrt_weights = jnp.sqrt(jnp.asarray(obs.weights.reshape(-1)))
         self.z0 = np.concatenate([[QUANTITIES[name].coordinate_of(self.quantities.initial[name]) for name in self.free],
@@ -157,7 +158,7 @@ class AccurateSkyModel:
     # ------------------------------------------------------------------ radiance and residuals
     def _correction_arguments(self):
         return tuple(jnp.asarray(x) for x in (self.correction, self.correction_slope, self.correction_anchor, self.correction_direction,
-                                              self.gradient_shift, self.heading_anchor))
+                                              self.gradient_shift, self.heading_anchor, self.shift_direction))
 
     @staticmethod
     def _correction_at(z, correction):
@@ -257,8 +258,10 @@ class AccurateSkyModel:
 
     def _objective(self, z, correction, sigma) -> jax.Array:
         F = self._vector(z, correction, sigma)
-        anchor, shift = correction[2], correction[4]
-        return 0.5 * jnp.sum(F * F) + jnp.dot(shift, z - anchor)
+        anchor, shift, direction = correction[2], correction[4], correction[6]
+        if direction.size:  # the gradient shift (`set_gradient_shift`)
+            F = F + direction * jnp.dot(shift, z - anchor)
+        return 0.5 * jnp.sum(F * F)
 
     def vector(self, z) -> jax.Array:
         return self._vector(jnp.asarray(z), self._correction_arguments(), self.sigma)
@@ -309,7 +312,10 @@ class AccurateSkyModel:
         if self.nuisances.vignetting:  # the residuals' own dependence on z (log V(r))
             d_data = d_data + np.asarray(self._jit_direct(radiance, z)) / self.sigma
         d_prior = np.asarray(jax.jacfwd(self.prior_residuals)(z)).reshape(-1, z.size)
-        return np.nan_to_num(np.concatenate([d_data, d_prior], axis=0), nan=0.0, posinf=0.0, neginf=0.0)
+        J = np.concatenate([d_data, d_prior], axis=0)
+        if self.shift_direction.size:  # the gradient shift's rank-one term (`set_gradient_shift`)
+            J = J + np.outer(self.shift_direction, self.gradient_shift)
+        return np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
 
     # ------------------------------------------------------------------ corrections
     def refresh_jacobian_correction(self, z: np.ndarray) -> None:
@@ -352,9 +358,7 @@ class AccurateSkyModel:
                 zj = jnp.asarray(z, dtype=jnp.float64)
                 multiple = jnp.asarray(out["multiple"])
                 data = np.asarray(self.data_residuals_of_radiance(self._jit_single(zj) + multiple, zj))
-                dof = max(data.size - len(self.free), 1)
-                mean_weight = float(self.observations.weights[self.observations.usable].mean())
-                out["sigma"] = sigma if sigma is not None else max(math.sqrt(float(data @ data) / dof / mean_weight), self.sigma_floor)
+                out["sigma"] = sigma if sigma is not None else self.noise_level(data)
 
                 anchor = jnp.asarray(self.heading_anchor)
 
@@ -375,21 +379,51 @@ class AccurateSkyModel:
         self.reference_seconds.append(time.perf_counter() - start)
         return out
 
+    def noise_level(self, data: np.ndarray) -> float:
+        """sigma from the data residuals (`data_residuals_of_radiance`, not divided by sigma): their RMS
+        per degree of freedom and unit weight, at least `sigma_floor` (the fit's estimate of the noise)."""
+        data = np.asarray(data, dtype=np.float64)
+        dof = max(data.size - len(self.free), 1)
+        mean_weight = float(self.observations.weights[self.observations.usable].mean())
+        return max(math.sqrt(float(data @ data) / dof / mean_weight), self.sigma_floor)
+
+    def noise_level_at(self, z) -> float:
+        """`noise_level` of the model's own residuals at z (at a refresh point: the reference model's)."""
+        zj = jnp.asarray(z, dtype=jnp.float64)
+        return self.noise_level(np.asarray(self.data_residuals_of_radiance(self.radiance(zj), zj)))
+
     def set_gradient_shift(self, z: np.ndarray, reference_gradient: np.ndarray) -> None:
-        """Make the corrected objective's gradient at z the reference model's (first-order consistency)."""
+        """Make the corrected objective's gradient at z the reference model's (first-order consistency).
+
+        The shift s = g_reference - g_model enters the least-squares vector, not Phi:
+        F(z) + u s . (z - z_k) with u = F_k / |F_k|^2 (F_k = F(z_k)), whose gradient at z_k is
+        J^T F_k + s (u . F_k) = g_model + s = g_reference. Added to Phi as a linear term instead,
+        it makes the corrected objective unbounded below: on issue 9's truth A its solve inside
+        the trust region predicted a fall of 676 from Phi = 296 (the reference fell by 21). As a
+        residual it is the rank-one update of J along u, Phi stays >= 0, and the Gauss-Newton
+        matrix gets the curvature s s^T / (2 Phi_k) along the shift (`jacobian` adds u s^T).
+        """
         self.gradient_shift = np.zeros(self.size)
+        self.shift_direction = np.zeros(0)
         _, gradient = self.objective_and_gradient(z)
+        F = np.asarray(self.vector(z), dtype=np.float64)
         self.gradient_shift = np.asarray(reference_gradient, dtype=np.float64) - gradient
+        self.shift_direction = F / max(float(F @ F), 1e-300)
+
+    def correction_ratio(self, z: np.ndarray, reference: dict[str, np.ndarray]) -> np.ndarray:
+        """The reference's higher orders over the coarse tables' at z, (n, C): C_k of the module text."""
+        values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
+        return _safe_ratio(reference["multiple"], self.coarse_multiple_numpy(values))
 
     def refresh_correction(self, z: np.ndarray, reference: dict[str, np.ndarray], previous: tuple | None = None) -> None:
         """C from the reference's higher orders at z; with `previous` = (z_prev, C_prev) of the last
-        refresh, also its secant: log C changes along z - z_prev as it did from z_prev to z."""
-        values = [np.asarray(v) for v in self._values_tuple(jnp.asarray(z))]
-        coarse = self.coarse_multiple_numpy(values)
-        self.correction = _safe_ratio(reference["multiple"], coarse)
+        refresh (or of a rejected candidate: a reference evaluation there), also its secant: log C
+        changes along z - z_prev as it did from z_prev to z."""
+        self.correction = self.correction_ratio(z, reference)
         self.refresh_jacobian_correction(z)  # (the coarse forward at z is cached)
         self.correction_slope = np.zeros_like(self.correction)
         self.gradient_shift = np.zeros(self.size)
+        self.shift_direction = np.zeros(0)
         self.correction_anchor = np.asarray(z, dtype=np.float64).copy()
         self.correction_direction = np.zeros(self.size)
         if previous is not None:

@@ -7,31 +7,40 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
   solves (J^T J + lambda diag(J^T J)) dz = -g with g the exact gradient of Phi (JAX for
   single scattering and the prior, the Warp tape's adjoint for the tables' higher orders) and
   J the Gauss-Newton Jacobian of `AccurateSkyModel.jacobian` (exact for single scattering and
-  the prior, forward differences of tiny tables for the higher orders: one cheap pass per free
-  quantity). A step is kept when Phi falls. It has converged when the Newton decrement
+  the prior, forward differences of the model's `jacobian_sizes` tables for the higher orders:
+  one cheap pass per free quantity). A step is kept when Phi falls. It has converged when the Newton decrement
   g^T (J^T J)^-1 g / 2, the fall of Phi that a Gauss-Newton step still promises, is below
   `tolerance` (in chi^2 / 2 units: the parameters are then within about 0.05 standard errors of
-  the optimum). optimistix's LevenbergMarquardt builds J by differentiating F itself (one
-  backward pass per residual through the Warp tape, or a forward mode Warp does not have),
+  the optimum), or below `OBJECTIVE_RESOLUTION` Phi, the fall float32 tables can resolve.
+  optimistix's LevenbergMarquardt builds J by differentiating F itself (one backward pass per
+  residual through the Warp tape, or a forward mode Warp does not have),
   which is why the iteration is written here; optimistix stays the fit's BFGS (fit/solve.py).
-* **Refreshes** (`fit_sky`): a first solve whose correction follows `intermediate_sizes` tables
-  (`small`, no tape) at every accepted step; then, at each refresh point z_k, the reference
-  tables are computed under the tape: C is set from their higher orders (with a secant term
-  along the last move), and the corrected objective gets a linear term that gives it the
-  reference model's exact gradient at z_k (first-order consistency, as in trust-region model
+* **Stages** (`fit_sky`): a first solve of the amounts on `tiny` tables whose correction follows
+  `intermediate_sizes` tables (`small`, no tape) at every accepted step; a shapes stage with
+  every quantity free on the refresh model (exact single scattering + the higher orders of
+  `refresh_sizes` tables, `small`, with their own forward-difference Jacobian) before any
+  correction; then the refreshes.
+* **Refreshes**: at each refresh point z_k, the reference tables are computed under the tape: C is set from their higher orders (with a secant term
+  along the last move), and the corrected residuals get a rank-one term that gives the
+  objective the reference model's exact gradient at z_k (`AccurateSkyModel.set_gradient_shift`) (first-order consistency, as in trust-region model
   management: a point where the corrected solve stops moving is a stationary point of the
   reference model itself). Each corrected solve stays inside a trust region around z_k; its
   answer is kept if the reference objective fell there, and the region widens or narrows with
-  the ratio of the actual to the predicted fall. The fit has converged when the reference model's own Newton
+  the ratio of the actual to the predicted fall; a rejected candidate's reference evaluation
+  still gives the next solve the secant of C along its step. Measured on issue 9's truth A
+  (tests/test_fit_recovery.py), `tiny` higher orders (25-70 % off in haze) made the ratio
+  negative and the region shrink for 5 refreshes; the `small` ones (5-25 % off, and their
+  derivatives much closer) are the refresh model since. The fit has converged when the reference model's own Newton
   decrement at a refresh point is below `tolerance`; the answer is always a refresh point, where
   the model is exact single scattering plus the reference's higher orders (its agreement with
   the reference tables is reported, and held-out samples are predicted there).
 * **Noise level**: sigma, the relative error of one sample, is the reference model's residual
   RMS at the first refresh (at least `AccurateSkyModel.sigma_floor`), then held so that refreshes compare: the
   data's weight against the prior is set by how well the model fits, as in empirical Bayes.
-  Standard errors come from (J^T J)^-1 at the answer.
+  Standard errors come from (J^T J)^-1 at the answer, with sigma re-estimated from the answer's
+  own residuals (`uncertainties_at_answer`).
 * **Amounts first**: the first stage solves for the amounts (AOD, g, albedo) with the profile and
-  spectral-shape quantities held; those are freed in the refresh stage (`_first_stage`).
+  spectral-shape quantities held; those are freed in the shapes stage (`_first_stage`).
 * **Multi-start**: when the first answer has a quantity outside its clear-sky range, the first
   solve is repeated from the `STARTS` atmospheres (clear, hazy, dusty); every optimum is listed,
   the lowest Phi goes on.
@@ -62,11 +71,13 @@ from .model import FitError, prepare_observations, relative_rms_per_channel
 from .nuisances import gains_report
 from .quantities import QUANTITIES, NO_PRIOR, Prior
 
-MAX_REFRESHES = 5
+MAX_REFRESHES = 10
 DEFAULT_TOLERANCE = 1e-3
 MAX_REJECTIONS = 10
-#: Whether the first stage frees the shape quantities after the amounts (see `_first_stage`).
-FREE_SHAPES_IN_FIRST_STAGE = False
+#: The relative resolution of Phi (float32 tables' radiance, ~1e-7 per value, summed over the
+#: samples): a promised fall below this fraction of Phi cannot be told from rounding, so a solve
+#: whose Newton decrement is below it has converged (instead of crawling through rejected steps).
+OBJECTIVE_RESOLUTION = 1e-6
 #: Held in the first solve of the first stage (see `_first_stage`).
 SHAPE_QUANTITIES = ("mie_scale_height_m", "rayleigh_scale_height_m", "aerosol_single_scattering_albedo", "angstrom_exponent",
                     "surface_pressure_pa", "ozone_column_du")
@@ -129,10 +140,11 @@ def levenberg_marquardt(model: AccurateSkyModel, z0: np.ndarray, max_steps: int 
         free = ~active
         H_free, g_free = H[np.ix_(free, free)], g[free]
         decrement = _decrement(H, g, free)
-        if decrement < tolerance:
+        if decrement < max(tolerance, OBJECTIVE_RESOLUTION * phi):
             converged = True
             bound = [name for name, a, h in zip(model.coordinate_names, active, held) if a and not h]
-            message = f"converged: the Newton decrement {decrement:.2g} < {tolerance:g}" + (f" (on a bound: {', '.join(bound)})" if bound else "")
+            message = (f"converged: the Newton decrement {decrement:.2g} < {max(tolerance, OBJECTIVE_RESOLUTION * phi):.2g}"
+                       + (f" (on a bound: {', '.join(bound)})" if bound else ""))
             steps -= 1
             break
         scale = np.maximum(np.diag(H_free), 1e-12 * max(np.diag(H_free).max(), 1e-300))
@@ -262,12 +274,15 @@ def _implausible(model: AccurateSkyModel, z) -> list[str]:
 
 def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, relative: bool = False, white_balance: bool = False,
             prior: Prior = NO_PRIOR, coarse_sizes="tiny", jacobian_sizes="tiny", intermediate_sizes="small",
-            reference_sizes="bruneton", orders: int = 4,
+            reference_sizes="bruneton", refresh_sizes=None, orders: int = 4,
             max_steps: int = 30, tolerance: float = DEFAULT_TOLERANCE, multi_start: bool = True,
             heldout=None, progress: Progress | None = None, heading_offset: bool = False, vignetting: bool = False) -> FitOutcome:
     """Fit the free quantities to the samples (module text); `heldout` samples are predicted, never fitted.
 
-    `heading_offset`, `vignetting`: solve those nuisances too (fit/nuisances.py)."""
+    `refresh_sizes`: the coarse (and Jacobian) tables of the shapes stage and of the refreshes'
+    corrected solves (default: `intermediate_sizes` where they lie between the coarse and the
+    reference sizes, else `coarse_sizes`). `heading_offset`, `vignetting`: solve those nuisances
+    too (fit/nuisances.py)."""
     wall = time.perf_counter()
     say = progress or (lambda message: None)
     observations = prepare_observations(samples)
@@ -329,10 +344,32 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
     steps_total += first.steps
     history += first.history
     history_stage = ["coarse"] * len(first.history)
-    stages.append({"correction": f"{intermediate_sizes} tables at every step", "steps": first.steps, "objective": first.objective, "converged": first.converged})
+    stages.append({"correction": f"{intermediate_sizes if intermediate is not None else coarse_sizes} tables at every step",
+                   "steps": first.steps, "objective": first.objective, "converged": first.converged})
     timings["coarse_stage_s"] = time.perf_counter() - tic
 
-    z = first.z
+    # Stage 2 (shapes): every coordinate free, on the refresh stage's model with no correction yet.
+    tic = time.perf_counter()
+    if refresh_sizes is None:
+        refresh_sizes = intermediate_sizes if intermediate is not None else coarse_sizes
+    if str(refresh_sizes) != str(coarse_sizes):
+        model = AccurateSkyModel(None, initial, free, relative=relative, white_balance=white_balance, prior=prior,
+                                 coarse_sizes=refresh_sizes, jacobian_sizes=refresh_sizes, reference_sizes=reference_sizes,
+                                 orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting)
+    else:
+        model.correction = np.ones_like(model.correction)
+        model.refresh_jacobian_correction(first.z)
+    model.anchor_headings(first.z)
+    shapes = levenberg_marquardt(model, first.z, max_steps, tolerance, say, "shapes stage: ")
+    say("shapes stage: " + ", ".join(f"{name} {float(value):.4g}" for name, value in model.free_values(jnp.asarray(shapes.z)).items()))
+    steps_total += shapes.steps
+    history += shapes.history
+    history_stage += ["shapes"] * len(shapes.history)
+    stages.append({"correction": f"none ({refresh_sizes} tables' higher orders)", "steps": shapes.steps,
+                   "objective": shapes.objective, "converged": shapes.converged, "seconds": time.perf_counter() - tic})
+    timings["shapes_stage_s"] = time.perf_counter() - tic
+
+    z = shapes.z
     previous = None
     converged = False
     decrement = math.inf
@@ -374,6 +411,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         tic = time.perf_counter()
         say(f"refresh {refresh + 1}: {model.reference_sizes} tables and their gradient at the solve's answer")
         candidate = model.reference_evaluation(last.z, heldout_geometry(last.z), gradient=True, sigma=model.sigma)
+        candidate_correction = model.correction_ratio(last.z, candidate)
         actual = reference["objective"] - candidate["objective"]
         ratio = actual / predicted if predicted > 0 else -1.0
         # Trust-region model management: keep the step if the reference model fell, widen or narrow the region.
@@ -386,21 +424,27 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         steps_total += last.steps
         history += last.history
         history_stage += [f"refresh {refresh}"] * len(last.history)
+        say(f"refresh {refresh}: reference Phi {reference['objective']:.6g} -> {candidate['objective']:.6g} "
+            f"(predicted fall {predicted:.3g}, ratio {ratio:.2f}): {'accepted' if accepted else 'rejected'}")
         if accepted:
             z, reference = last.z, candidate
         else:
-            previous = None  # the secant of a rejected step says nothing about the answer's neighbourhood
+            # The rejected candidate's reference evaluation still tells how the correction changes
+            # along its step: the next corrected solve gets that secant.
+            previous = (np.asarray(last.z).copy(), candidate_correction)
             model.anchor_headings(z)  # the lookups back at the refresh point that stays
+            continue
     # The answer is a refresh point: the model there is exact single scattering + the reference's higher orders.
-    model.gradient_shift = np.zeros(model.size)
+    model.gradient_shift, model.shift_direction = np.zeros(model.size), np.zeros(0)
     agreement = model.agreement_with_reference_tables(z, reference)
     timings["refresh_stages_s"] = sum(stage.get("seconds", 0.0) for stage in stages[1:])
-    covariance, sd_z = _posterior(model, z)
+    objective_initial, objective_final = float(model.objective(jnp.asarray(model.z0))), float(model.objective(jnp.asarray(z)))
+    held_sigma = model.sigma
+    covariance, std_errors, determined = uncertainties_at_answer(model, z)
     rms_final, colours, exposure = _rms(model, z)
     n_free = model.n_free
     nuisances = model.nuisances.report(z[n_free:], covariance[n_free:, n_free:])
     outcome_quantities = {k: float(v) for k, v in model.free_values(jnp.asarray(z)).items()}
-    std_errors, determined = _uncertainties(model, z, covariance)
     message = (f"converged: the Newton decrement of the {model.reference_sizes}-table model, {decrement:.2g}, is below {tolerance:g}"
                if converged else f"not converged: after {MAX_REFRESHES} refreshes the {model.reference_sizes}-table model still "
                f"promises a fall of {decrement:.3g} (tolerance {tolerance:g})")
@@ -412,7 +456,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         parameters=model.parameters(z), free=model.free, quantities=outcome_quantities,
         initial_quantities={name: model.quantities.initial[name] for name in model.free},
         std_errors=std_errors, determined_by=determined, converged=converged, message=message, steps=steps_total,
-        objective_initial=float(model.objective(jnp.asarray(model.z0))), objective_final=float(model.objective(jnp.asarray(z))),
+        objective_initial=objective_initial, objective_final=objective_final,
         rel_rms_initial=rms_initial, rel_rms_final=rms_final, sigma=model.sigma, agreement=agreement, stages=stages,
         starts=starts, history=history, exposure=np.asarray(exposure).tolist(), model_values_final=colours,
         model_values_initial=colours_initial, history_stage=history_stage,
@@ -420,7 +464,8 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
         prior=prior.describe(), settings={"coarse_sizes": str(coarse_sizes), "intermediate_sizes": str(intermediate_sizes), "jacobian_sizes": str(jacobian_sizes),
                                           "reference_sizes": str(reference_sizes), "orders": orders, "relative": relative,
                                           "white_balance": white_balance, "tolerance": tolerance,
-                                          "heading_offset": heading_offset, "vignetting": vignetting},
+                                          "heading_offset": heading_offset, "vignetting": vignetting,
+                                          "refresh_sizes": str(refresh_sizes), "sigma_of_the_solve": held_sigma},
         heldout=heldout_report, nuisances=nuisances,
         gains=gains_report(exposure, observations.group_ids, observations.channels, relative, white_balance),
     )
@@ -434,18 +479,27 @@ def _first_stage(model, z0, max_steps, tolerance, say, label, follow) -> SolveRe
     freeing the shapes once the amounts fit recovers the truth to 0.2 % there. But on the coarse
     tables of a hazy sky (their higher orders 25-70 % off) freeing the shapes drives them far
     from the truth (H_M 5-12 km, H_R to its bound), where the refreshes' trust region must walk
-    them back: so they are freed only in the refresh stage (`FREE_SHAPES_IN_FIRST_STAGE`).
+    them back: so they are freed only on the refresh tables' model (the shapes stage of `fit_sky`).
     """
     held = tuple(name for name in SHAPE_QUANTITIES if name in model.free)
     if not held or len(held) == len(model.free):
         return levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label}: ", on_accept=follow)
-    amounts = levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label} (amounts): ", on_accept=follow, hold=held)
-    if not FREE_SHAPES_IN_FIRST_STAGE:
-        return amounts
-    result = levenberg_marquardt(model, amounts.z, max_steps, tolerance, say, f"{label}: ", on_accept=follow)
-    result.steps += amounts.steps
-    result.history = amounts.history + result.history
-    return result
+    return levenberg_marquardt(model, z0, max_steps, tolerance, say, f"{label} (amounts): ", on_accept=follow, hold=held)
+
+
+def uncertainties_at_answer(model: AccurateSkyModel, z) -> tuple[np.ndarray, dict[str, float], dict[str, dict[str, Any]]]:
+    """(covariance of z, standard errors per quantity, data or prior) at the answer z, with the model's
+    sigma set to the noise level of its own residuals there (`AccurateSkyModel.noise_level_at`).
+
+    The solves hold sigma at the first refresh's estimate so that the refreshes' objectives
+    compare; that point can be far from the answer (residuals of several % where the answer's
+    are 1 %), and errors from it would be safe but not honest: the errors are those of the
+    Gauss-Newton posterior (J^T J)^-1 at the answer's own noise level (tests/test_fit_recovery.py
+    checks their coverage on noisy skies).
+    """
+    model.sigma = model.noise_level_at(z)
+    covariance, _ = _posterior(model, z)
+    return (covariance, *_uncertainties(model, z, covariance))
 
 
 def _uncertainties(model: AccurateSkyModel, z, covariance) -> tuple[dict[str, float], dict[str, dict[str, Any]]]:

@@ -89,3 +89,38 @@ def test_the_jacobian_stays_finite_next_to_a_parameter_range():
     z = np.array([math.log(2.997)])  # extinction 0.00999 /m; one step up is past 1e-2
     J = model.jacobian(z)
     assert np.all(np.isfinite(J)) and np.any(J != 0.0)
+
+
+def test_the_gradient_shift_gives_the_reference_gradient_at_its_anchor_and_keeps_the_objective_a_sum_of_squares():
+    """set_gradient_shift: a rank-one term of the residuals; float64 central differences of the shifted objective."""
+    import jax
+
+    parameters = earth()
+    view, azimuth, sun = sample_directions(30)
+    geometry = sky_coordinates(parameters, 0.0, np.radians(view), np.radians(sun), np.radians(azimuth))
+    pc = AtmospherePrecomputation(parameters, "tiny", 2).run()
+    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(2).uniform(0.9, 1.1, (30, 3))
+    samples = spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
+    model = AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+    anchor = model.z0 + 0.05
+    model.refresh_correction(anchor, {"multiple": model.coarse_multiple_numpy([np.asarray(v) for v in model._values_tuple(jnp.asarray(anchor))]) * 1.1})
+    phi_anchor, unshifted = model.objective_and_gradient(anchor)
+    jacobian_unshifted = model.jacobian(anchor)
+    wanted = unshifted + np.linspace(-3.0, 3.0, unshifted.size)  # a reference gradient unlike the model's
+    model.set_gradient_shift(anchor, wanted)
+    phi, gradient = model.objective_and_gradient(anchor)
+    assert phi == pytest.approx(phi_anchor, rel=1e-12)
+    np.testing.assert_allclose(gradient, wanted, rtol=1e-6, atol=1e-8)
+    z = jnp.asarray(anchor + 0.05)
+    gradient = np.asarray(jax.grad(model.objective)(z))
+    for i in range(z.size):
+        h = 1e-4
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+    # Away from the anchor Phi is the sum of squares of the shifted residuals (a linear term in Phi
+    # would make it unbounded below).
+    shifted = np.asarray(model.vector(z)) + model.shift_direction * float(model.gradient_shift @ (np.asarray(z) - anchor))
+    assert float(model.objective(z)) == pytest.approx(0.5 * float(shifted @ shifted), rel=1e-10)
+    # The Gauss-Newton Jacobian holds the rank-one term: it moves J^T F at the anchor by the shift.
+    F = np.asarray(model.vector(anchor))
+    np.testing.assert_allclose((model.jacobian(anchor) - jacobian_unshifted).T @ F, wanted - unshifted, rtol=1e-6, atol=1e-8)
