@@ -39,22 +39,30 @@ def test_the_multiple_scattering_lookup_is_the_sky_radiance_without_single_scatt
     assert np.all(multiple > 0.0)
 
 
-def test_the_objective_gradient_matches_central_differences_in_float64():
+def float64_model_of_a_perturbed_sky(seed: int) -> AccurateSkyModel:
+    """The accurate model (tiny tables, 2 orders, float64) on 30 samples of Earth's sky scaled by 0.9-1.1."""
     parameters = earth()
     view, azimuth, sun = sample_directions(30)
     geometry = sky_coordinates(parameters, 0.0, np.radians(view), np.radians(sun), np.radians(azimuth))
     pc = AtmospherePrecomputation(parameters, "tiny", 2).run()
-    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(1).uniform(0.9, 1.1, (30, 3))
+    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(seed).uniform(0.9, 1.1, (30, 3))
     samples = spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
-    model = AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+    return AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+
+
+def assert_matches_central_differences(model: AccurateSkyModel, z, gradient, h: float = 1e-4) -> None:
+    for i in range(z.size):
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+
+
+def test_the_objective_gradient_matches_central_differences_in_float64():
+    model = float64_model_of_a_perturbed_sky(seed=1)
     import jax
 
     z = jnp.asarray(model.z0 + 0.1)
     gradient = np.asarray(jax.grad(model.objective)(z))
-    for i in range(z.size):
-        h = 1e-4
-        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
-        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+    assert_matches_central_differences(model, z, gradient)
 
 
 def test_the_fit_recovers_an_atmosphere_unlike_the_start_from_its_own_model():
@@ -95,13 +103,7 @@ def test_the_gradient_shift_gives_the_reference_gradient_at_its_anchor_and_keeps
     """set_gradient_shift: a rank-one term of the residuals; float64 central differences of the shifted objective."""
     import jax
 
-    parameters = earth()
-    view, azimuth, sun = sample_directions(30)
-    geometry = sky_coordinates(parameters, 0.0, np.radians(view), np.radians(sun), np.radians(azimuth))
-    pc = AtmospherePrecomputation(parameters, "tiny", 2).run()
-    observed = pc.to_channels(pc.sky_radiance(*geometry)[0]) * np.random.default_rng(2).uniform(0.9, 1.1, (30, 3))
-    samples = spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
-    model = AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+    model = float64_model_of_a_perturbed_sky(seed=2)
     anchor = model.z0 + 0.05
     model.refresh_correction(anchor, {"multiple": model.coarse_multiple_numpy([np.asarray(v) for v in model._values_tuple(jnp.asarray(anchor))]) * 1.1})
     phi_anchor, unshifted = model.objective_and_gradient(anchor)
@@ -113,10 +115,7 @@ def test_the_gradient_shift_gives_the_reference_gradient_at_its_anchor_and_keeps
     np.testing.assert_allclose(gradient, wanted, rtol=1e-6, atol=1e-8)
     z = jnp.asarray(anchor + 0.05)
     gradient = np.asarray(jax.grad(model.objective)(z))
-    for i in range(z.size):
-        h = 1e-4
-        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
-        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+    assert_matches_central_differences(model, z, gradient)
     # Away from the anchor Phi is the sum of squares of the shifted residuals (a linear term in Phi
     # would make it unbounded below).
     shifted = np.asarray(model.vector(z)) + model.shift_direction * float(model.gradient_shift @ (np.asarray(z) - anchor))
