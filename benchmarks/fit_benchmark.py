@@ -7,6 +7,12 @@ twice the aerosol, g 0.75) with 1 % noise and an unknown exposure per sun (relat
 fitted from `earth()` with the 6 default free parameters (fit.model.DEFAULT_FREE). Directions
 are random over the sky (view zenith 0-89 deg, azimuth 0-180 deg), one group per sun zenith.
 
+With `--truths A B` (or `--only-truths A B`), also the quantities engine (fit.least_squares.fit_sky,
+`atmos-warp fit --engine quantities`) on issue 9's truths: the noise-free sky of Bruneton-size
+tables at 200 directions (benchmarks/fit_recovery.py), absolute radiance, the default free
+quantities, no prior, from the Earth defaults: seconds, outer steps (reference refreshes), inner
+Levenberg-Marquardt steps, converged, and the errors against issue 9's tolerances.
+
 Printed: a table (stage, size, seconds, ratio) and the two targets: a full fit <= 60 s, and a
 gradient (one tape backward pass) <= 4 x a forward pass (precomputation + lookup). The
 forward and gradient times are medians of 3 runs at the initial parameters; `ratio` is
@@ -36,6 +42,7 @@ from atmos_warp.precompute import precompute_tables  # noqa: E402
 from fit.model import DEFAULT_FREE, SkyModel  # noqa: E402
 from fit.samples import SkySamples  # noqa: E402
 from fit.solve import fit_atmosphere  # noqa: E402
+from fit.quantities import DEFAULT_FREE as QUANTITIES_FREE  # noqa: E402
 
 FIT_TARGET_S = 60.0
 GRADIENT_TARGET_RATIO = 4.0
@@ -95,12 +102,44 @@ def pass_timings(samples: SkySamples, sizes: str, repeats: int = 3, free=DEFAULT
     return statistics.median(forward[1:]), statistics.median(backward[1:])
 
 
+def quantities_engine_on_truth(name: str) -> tuple[list[tuple[str, str, float, float, str]], dict]:
+    """Rows and numbers of the quantities engine on issue 9's truth `name` (module text)."""
+    from fit.least_squares import fit_sky
+    from fit_recovery import recovery_errors, samples_of, truth_sky
+
+    start = time.perf_counter()
+    sky = truth_sky(name)
+    truth_seconds = time.perf_counter() - start
+    outcome = fit_sky(samples_of(sky, sky["total"]), earth(), QUANTITIES_FREE,
+                      progress=lambda message: print(f"  [truth {name}] {message}", file=sys.stderr, flush=True))
+    refreshes = [stage for stage in outcome.stages if "refresh" in stage["correction"]]
+    label = f"{sky['view'].size} samples"
+    errors = recovery_errors(name, outcome.quantities)
+    rows = [
+        (f"truth {name}: Bruneton-size sky (precompute)", label, truth_seconds, float("nan"), ""),
+        (f"quantities engine, truth {name}: wall time", label, outcome.wall_s, float(len(refreshes)), "outer steps (refreshes)"),
+        (f"quantities engine, truth {name}: refresh stage", label, outcome.timings_s.get("refresh_stages_s", 0.0), float(outcome.steps), "LM steps in all"),
+        (f"quantities engine, truth {name}: per refresh", label, outcome.timings_s.get("refresh_stages_s", 0.0) / max(len(refreshes), 1),
+         float(outcome.converged), "converged (1/0)"),
+    ]
+    numbers = {"wall_s": outcome.wall_s, "outer_steps": len(refreshes), "inner_steps": outcome.steps,
+               "converged": outcome.converged, "message": outcome.message, "timings_s": outcome.timings_s,
+               "fitted": outcome.quantities, "std_errors": outcome.std_errors,
+               "within_tolerance": {key: ok for key, (_, _, ok) in errors.items()}, "rel_rms": outcome.rel_rms_final}
+    return rows, numbers
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, nargs="+", default=[500, 5000])
     parser.add_argument("--sizes", default="small")
     parser.add_argument("--json", help="also write the numbers to this JSON file")
+    parser.add_argument("--truths", nargs="*", default=[], choices=["A", "B"],
+                        help="also the quantities engine on issue 9's truths (minutes each)")
+    parser.add_argument("--only-truths", nargs="*", choices=["A", "B"], help="only the quantities engine on these truths")
     args = parser.parse_args(argv)
+    if args.only_truths is not None:
+        args.samples, args.truths = [], args.only_truths
     truth = hazier_earth()
     rows: list[tuple[str, str, float, float, str]] = []
     numbers: dict[str, dict] = {}
@@ -136,6 +175,9 @@ def main(argv=None) -> int:
             "converged": result.converged, "message": result.message, "timings_s": timings,
             "fitted": result.fitted_values,
         }
+    for name in args.truths:
+        truth_rows, numbers[f"quantities engine, truth {name}"] = quantities_engine_on_truth(name)
+        rows += truth_rows
     width = max(len(r[0]) for r in rows)
     print(f"{'stage':<{width}}  {'size':>13}  {'seconds':>9}  {'ratio':>8}")
     for stage, size, seconds, ratio, unit in rows:
@@ -143,6 +185,10 @@ def main(argv=None) -> int:
         print(f"{stage:<{width}}  {size:>13}  {seconds:9.2f}  {ratio_text:>8}  {unit}")
     print()
     for label, n in numbers.items():
+        if label.startswith("quantities engine"):
+            print(f"{label}: {n['wall_s']:.0f} s, {n['outer_steps']} outer steps, {n['inner_steps']} inner steps, "
+                  f"converged {n['converged']}; within issue 9's tolerances: {n['within_tolerance']}")
+            continue
         fit_ok = n["fit_wall_s"] <= FIT_TARGET_S
         ratio = n["gradient_s"] / n["forward_s"]
         print(f"{label}: full fit {n['fit_wall_s']:.1f} s ({'meets' if fit_ok else 'MISSES'} <= {FIT_TARGET_S:.0f} s); "

@@ -28,7 +28,7 @@ the free quantities (data residuals over their noise level, plus the prior's z-s
   answer is kept if the reference objective fell there, and the region widens or narrows with
   the ratio of the actual to the predicted fall; a rejected candidate's reference evaluation
   still gives the next solve the secant of C along its step. Measured on issue 9's truth A
-  (tests/test_fit_recovery.py), `tiny` higher orders (25-70 % off in haze) made the ratio
+  (benchmarks/fit_recovery.py), `tiny` higher orders (25-70 % off in haze) made the ratio
   negative and the region shrink for 5 refreshes; the `small` ones (5-25 % off, and their
   derivatives much closer) are the refresh model since. The fit has converged when the reference model's own Newton
   decrement at a refresh point is below `tolerance`; the answer is always a refresh point, where
@@ -494,8 +494,8 @@ def uncertainties_at_answer(model: AccurateSkyModel, z) -> tuple[np.ndarray, dic
     The solves hold sigma at the first refresh's estimate so that the refreshes' objectives
     compare; that point can be far from the answer (residuals of several % where the answer's
     are 1 %), and errors from it would be safe but not honest: the errors are those of the
-    Gauss-Newton posterior (J^T J)^-1 at the answer's own noise level (tests/test_fit_recovery.py
-    checks their coverage on noisy skies).
+    Gauss-Newton posterior (J^T J)^-1 at the answer's own noise level (benchmarks/fit_recovery.py --coverage
+    measures their coverage on noisy skies).
     """
     model.sigma = model.noise_level_at(z)
     covariance, _ = _posterior(model, z)
