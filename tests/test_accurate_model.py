@@ -49,18 +49,24 @@ def earth_sky_samples(n: int, seed: int) -> SkySamples:
     return spectral_samples(observed, view, azimuth, sun, parameters.wavelengths_nm)
 
 
+def float64_model_of_a_perturbed_sky(seed: int) -> AccurateSkyModel:
+    """The accurate model (tiny tables, 2 orders, float64) on 30 samples of Earth's sky scaled by 0.9-1.1."""
+    return AccurateSkyModel(earth_sky_samples(30, seed), earth(), FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+
+
+def assert_matches_central_differences(model: AccurateSkyModel, z, gradient, h: float = 1e-4) -> None:
+    for i in range(z.size):
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+
+
 def test_the_objective_gradient_matches_central_differences_in_float64():
-    parameters = earth()
-    samples = earth_sky_samples(30, seed=1)
-    model = AccurateSkyModel(samples, parameters, FREE, prior=EARTH_PRIOR, coarse_sizes="tiny", orders=2, precision="float64")
+    model = float64_model_of_a_perturbed_sky(seed=1)
     import jax
 
     z = jnp.asarray(model.z0 + 0.1)
     gradient = np.asarray(jax.grad(model.objective)(z))
-    for i in range(z.size):
-        h = 1e-4
-        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
-        assert gradient[i] == pytest.approx(numeric, rel=1e-4, abs=1e-8), FREE[i]
+    assert_matches_central_differences(model, z, gradient)
 
 
 def test_the_fit_recovers_an_atmosphere_unlike_the_start_from_its_own_model():
@@ -110,7 +116,32 @@ def test_the_jacobian_column_of_a_quantity_in_metres_matches_central_differences
         plus, minus = z.copy(), z.copy()
         plus[i] += h
         minus[i] -= h
-        numeric = (np.asarray(model._vector(jnp.asarray(plus), model._correction_arguments(), model.sigma))
-                   - np.asarray(model._vector(jnp.asarray(minus), model._correction_arguments(), model.sigma))) / (2 * h)
+        numeric = (np.asarray(model.vector(jnp.asarray(plus))) - np.asarray(model.vector(jnp.asarray(minus)))) / (2 * h)
         error = np.linalg.norm(J[:, i] - numeric) / np.linalg.norm(numeric)
         assert error < 0.03, (free[i], error)
+
+
+def test_the_gradient_shift_gives_the_reference_gradient_at_its_anchor_and_keeps_the_objective_a_sum_of_squares():
+    """set_gradient_shift: a rank-one term of the residuals; float64 central differences of the shifted objective."""
+    import jax
+
+    model = float64_model_of_a_perturbed_sky(seed=2)
+    anchor = model.z0 + 0.05
+    model.refresh_correction(anchor, {"multiple": model.coarse_multiple_numpy([np.asarray(v) for v in model._values_tuple(jnp.asarray(anchor))]) * 1.1})
+    phi_anchor, unshifted = model.objective_and_gradient(anchor)
+    jacobian_unshifted = model.jacobian(anchor)
+    wanted = unshifted + np.linspace(-3.0, 3.0, unshifted.size)  # a reference gradient unlike the model's
+    model.set_gradient_shift(anchor, wanted)
+    phi, gradient = model.objective_and_gradient(anchor)
+    assert phi == pytest.approx(phi_anchor, rel=1e-12)
+    np.testing.assert_allclose(gradient, wanted, rtol=1e-6, atol=1e-8)
+    z = jnp.asarray(anchor + 0.05)
+    gradient = np.asarray(jax.grad(model.objective)(z))
+    assert_matches_central_differences(model, z, gradient)
+    # Away from the anchor Phi is the sum of squares of the shifted residuals (a linear term in Phi
+    # would make it unbounded below).
+    shifted = np.asarray(model.vector(z)) + model.shift_direction * float(model.gradient_shift @ (np.asarray(z) - anchor))
+    assert float(model.objective(z)) == pytest.approx(0.5 * float(shifted @ shifted), rel=1e-10)
+    # The Gauss-Newton Jacobian holds the rank-one term: it moves J^T F at the anchor by the shift.
+    F = np.asarray(model.vector(anchor))
+    np.testing.assert_allclose((model.jacobian(anchor) - jacobian_unshifted).T @ F, wanted - unshifted, rtol=1e-6, atol=1e-8)
