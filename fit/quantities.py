@@ -96,8 +96,11 @@ class Quantity:
         return math.exp(float(u)) if self.solver_space == "log" else 1.0
 
     def is_clear_sky(self, value: float) -> bool:
+        """Inside the clear-sky range, up to rounding: the Earth defaults' grey aerosol projects to an
+        Angstrom exponent of about -1e-14 (a power-law fit of equal depths), which is the range's end 0."""
         low, high = self.clear_sky_range
-        return low <= float(value) <= high
+        tolerance = 1e-9 * (high - low)
+        return low - tolerance <= float(value) <= high + tolerance
 
     @property
     def largest_step(self) -> float:

@@ -87,3 +87,12 @@ def test_prior_files_give_their_own_ranges_and_bad_ones_one_clear_error(tmp_path
             load_prior(str(path))
     with pytest.raises(InputFileError, match="no such file"):
         load_prior(str(tmp_path / "missing.json"))
+
+
+def test_the_earth_defaults_are_inside_every_clear_sky_range_they_reach_up_to_rounding():
+    """Bruneton's grey aerosol gives an Angstrom exponent of about -1e-14: the range's end, not outside it
+    (else every fit from the defaults whose Angstrom exponent stays put started the multi-start)."""
+    alpha = quantities_of(earth())["angstrom_exponent"]
+    assert abs(alpha) < 1e-9
+    assert QUANTITIES["angstrom_exponent"].is_clear_sky(alpha)
+    assert not QUANTITIES["angstrom_exponent"].is_clear_sky(-1e-3)
