@@ -35,6 +35,19 @@ def scan_directions(n=80, seed=11):
     return rng.uniform(5, 85, n), rng.uniform(-180, 180, n), np.repeat([40.0, 65.0], n // 2), np.repeat([0, 1], n // 2)
 
 
+def assert_gradient_and_nuisance_columns_match_central_differences(model, z, h: float = 1e-5) -> None:
+    """The objective's gradient and the nuisances' Jacobian columns (exact; the quantities' are
+    forward differences) against float64 central differences."""
+    _, gradient = model.objective_and_gradient(z)
+    J = model.jacobian(z)
+    for i in range(z.size):
+        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
+        assert gradient[i] == pytest.approx(numeric, rel=1e-6, abs=1e-8), model.coordinate_names[i]
+    for i in range(model.n_free, z.size):
+        numeric = (np.asarray(model.vector(z.at[i].add(h))) - np.asarray(model.vector(z.at[i].add(-h)))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], numeric, rtol=0, atol=1e-6 * np.abs(numeric).max(), err_msg=model.coordinate_names[i])
+
+
 def test_the_gradient_and_jacobian_of_the_nuisance_coordinates_match_central_differences_in_float64():
     """Heading offsets away from the tables' anchor (the first-order higher orders) and vignetting of two groups."""
     base = earth()
@@ -47,15 +60,7 @@ def test_the_gradient_and_jacobian_of_the_nuisance_coordinates_match_central_dif
     assert model.coordinate_names[2:] == ("heading_offset[group 0]", "heading_offset[group 1]", "vignetting_k2[group 0]",
                                           "vignetting_k4[group 0]", "vignetting_k2[group 1]", "vignetting_k4[group 1]")
     z = jnp.asarray(model.z0).at[2:].set([math.radians(2.0), math.radians(-3.0), -0.2, 0.05, 0.1, -0.1])
-    _, gradient = model.objective_and_gradient(z)
-    J = model.jacobian(z)
-    h = 1e-5
-    for i in range(z.size):
-        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
-        assert gradient[i] == pytest.approx(numeric, rel=1e-6, abs=1e-8), model.coordinate_names[i]
-    for i in range(2, z.size):  # the nuisances' Jacobian columns are exact (the quantities' are forward differences)
-        numeric = (np.asarray(model.vector(z.at[i].add(h))) - np.asarray(model.vector(z.at[i].add(-h)))) / (2 * h)
-        np.testing.assert_allclose(J[:, i], numeric, rtol=0, atol=1e-6 * np.abs(numeric).max(), err_msg=model.coordinate_names[i])
+    assert_gradient_and_nuisance_columns_match_central_differences(model, z)
 
 
 def test_a_scan_rotated_by_4_degrees_is_fitted_back_with_its_heading_offset():
@@ -226,15 +231,7 @@ def test_the_gradient_and_jacobian_of_the_tilt_match_central_differences_in_floa
     assert model.coordinate_names[2:] == ("heading_offset[group 0]", "heading_offset[group 1]", "tilt_east[group 0]",
                                           "tilt_north[group 0]", "tilt_east[group 1]", "tilt_north[group 1]")
     z = jnp.asarray(model.z0).at[2:].set(np.radians([2.0, -3.0, 1.5, -2.0, -1.0, 2.5]))
-    _, gradient = model.objective_and_gradient(z)
-    J = model.jacobian(z)
-    h = 1e-5
-    for i in range(z.size):
-        numeric = (float(model.objective(z.at[i].add(h))) - float(model.objective(z.at[i].add(-h)))) / (2 * h)
-        assert gradient[i] == pytest.approx(numeric, rel=1e-6, abs=1e-8), model.coordinate_names[i]
-    for i in range(2, z.size):  # the nuisances' Jacobian columns are exact (the quantities' are forward differences)
-        numeric = (np.asarray(model.vector(z.at[i].add(h))) - np.asarray(model.vector(z.at[i].add(-h)))) / (2 * h)
-        np.testing.assert_allclose(J[:, i], numeric, rtol=0, atol=1e-6 * np.abs(numeric).max(), err_msg=model.coordinate_names[i])
+    assert_gradient_and_nuisance_columns_match_central_differences(model, z)
     # At the tables' anchor the first-order higher orders are the tables' own lookups at the tilted rays.
     model.anchor_pose(z)
     tilted = np.asarray(model.multiple.forward_numpy(*[np.asarray(v) for v in model._values_tuple(z)]))[:24]
