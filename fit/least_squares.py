@@ -291,10 +291,15 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
     if usable < len(free):
         raise OptionError(f"the samples give {usable} usable values for {len(free)} free quantities; "
                           f"free fewer quantities (--free) or give more samples")
-    model = AccurateSkyModel(None, initial, free, relative=relative, white_balance=white_balance, prior=prior,
-                             coarse_sizes=coarse_sizes, jacobian_sizes=jacobian_sizes, reference_sizes=reference_sizes,
-                             orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting,
-                             tilt=tilt)
+
+    def model_on(coarse, jacobian) -> AccurateSkyModel:
+        """The fit's model (these samples, priors and nuisances) with these coarse and Jacobian tables."""
+        return AccurateSkyModel(None, initial, free, relative=relative, white_balance=white_balance, prior=prior,
+                                coarse_sizes=coarse, jacobian_sizes=jacobian, reference_sizes=reference_sizes,
+                                orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting,
+                                tilt=tilt)
+
+    model = model_on(coarse_sizes, jacobian_sizes)
     timings: dict[str, float] = {}
     stages: list[dict[str, Any]] = []
     history: list[float] = []
@@ -355,9 +360,7 @@ def fit_sky(samples, initial: AtmosphereParameters, free: Sequence[str], *, rela
     if refresh_sizes is None:
         refresh_sizes = intermediate_sizes if intermediate is not None else coarse_sizes
     if str(refresh_sizes) != str(coarse_sizes):
-        model = AccurateSkyModel(None, initial, free, relative=relative, white_balance=white_balance, prior=prior,
-                                 coarse_sizes=refresh_sizes, jacobian_sizes=refresh_sizes, reference_sizes=reference_sizes,
-                                 orders=orders, observations=observations, heading_offset=heading_offset, vignetting=vignetting)
+        model = model_on(refresh_sizes, refresh_sizes)
     else:
         model.correction = np.ones_like(model.correction)
         model.refresh_jacobian_correction(first.z)

@@ -256,7 +256,9 @@ def test_two_scans_of_an_instrument_tilted_by_2_degrees_are_fitted_back_with_its
                                        sun_azimuth_deg=sun_azimuth))
     samples = read_samples_csv(path)
     np.testing.assert_array_equal(samples.sun_azimuth_deg, sun_azimuth)
-    outcome = fit_sky(samples, base, free, tilt="instrument", **TINY)
+    # A refresh size unlike the coarse one: the shapes stage builds its own model, as by default
+    # (small refresh tables over tiny coarse ones), which must keep the tilt coordinates.
+    outcome = fit_sky(samples, base, free, tilt="instrument", **TINY, refresh_sizes="tiny,scattering_mu_s=10")
     assert outcome.converged, outcome.message
     tilt = outcome.nuisances["tilt"]["instrument"]
     assert tilt["magnitude_deg"] == pytest.approx(2.0, abs=0.3)
